@@ -435,6 +435,7 @@ class Contact(Decl):
     type: TypeSpec = None  # type: ignore[assignment]
     init: Expr | None = None
     nlist: str = ""
+    doc: str | None = None
 
 
 @dataclass(eq=True)

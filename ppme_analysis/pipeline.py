@@ -8,6 +8,7 @@ from .passes import Context
 # Where each tool stops in passes.PIPELINE.
 STOP_LINT = "liveness"  # the accuracy pass runs in lint only when selected (it samples)
 STOP_ALL = "accuracy"
+STOP_COMPILE = "codegen"
 
 
 def decode(data: bytes | str) -> tuple[str, list]:

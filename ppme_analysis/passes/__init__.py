@@ -31,6 +31,7 @@ PIPELINE: list[str] = [
     "stability",  # time-step limits the scene implies
     "liveness",  # what the scene really needs
     "accuracy",  # floating-point error over the scene's ranges
+    "codegen",  # annotated IR -> Python module with numba kernels (compile and run only)
 ]
 
 # Every pass runs even when an earlier one reported errors: a pass skips the nodes an
@@ -45,6 +46,7 @@ _MODULES = {
     "stability": "stability",
     "liveness": "liveness",
     "accuracy": "accuracy",
+    "codegen": "codegen",
 }
 
 

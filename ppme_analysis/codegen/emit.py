@@ -1,0 +1,1348 @@
+"""IR → a readable Python module with numba kernels that runs on ``ppme_runtime``.
+
+The generated module has three parts:
+
+* ``make_params(overrides)``: every param in SI, computed from its declaration (so a
+  ``--param`` override of ``γn`` also moves ``γt = γn/2``);
+* one ``@njit`` kernel per particle loop (``foreach p in set`` with its neighbour loops,
+  per-particle initial values, the right sides of an integrator block, each reduction).
+  Vectors are scalarised: ``let n = rij / r`` becomes ``l_n_0, l_n_1, l_n_2``;
+* ``class Simulation``: builds the ``rt.Scene`` (only the properties liveness keeps,
+  ghosting only those read across neighbours), runs ``init``, then per step the timeloop's
+  statements; ``every`` blocks run after the step (and once at step 0).
+
+It uses the analyses: ``node.ann["type"]`` (scalar/vector), ``ann["si_factor"]`` (units of
+literals), ``facts["liveness"]`` (allocation, ghosts), ``facts["operators"]`` (each operator
+application computed once per stage into a derived field), ``ann["hoist"]`` (invariants
+evaluated once, outside the loop).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+from .. import ir
+from .names import Namer, ascii_name
+
+KERNEL_DECORATOR = '@njit(cache=True, error_model="numpy")'
+
+MATH = {
+    "sqrt": "math.sqrt", "exp": "math.exp", "expm1": "math.expm1", "log": "math.log",
+    "log1p": "math.log1p", "log2": "math.log2", "log10": "math.log10", "sin": "math.sin",
+    "cos": "math.cos", "tan": "math.tan", "asin": "math.asin", "acos": "math.acos",
+    "atan": "math.atan", "atan2": "math.atan2", "sinh": "math.sinh", "cosh": "math.cosh",
+    "tanh": "math.tanh", "hypot": "math.hypot", "cbrt": "np.cbrt", "abs": "abs",
+    "fabs": "abs", "floor": "math.floor", "ceil": "math.ceil",
+}
+
+
+class CodegenError(Exception):
+    def __init__(self, node: ir.Node | None, message: str):
+        super().__init__(message)
+        self.span = node.span if node is not None else ir.NOSPAN
+        self.message = message
+
+
+# --------------------------------------------------------------------------- building blocks
+
+
+class Lines:
+    def __init__(self, level: int = 0):
+        self.lines: list[str] = []
+        self.level = level
+
+    def add(self, text: str) -> None:
+        self.lines.append("    " * self.level + text)
+
+    def indent(self):
+        lines = self
+
+        class _Ctx:
+            def __enter__(self):
+                lines.level += 1
+
+            def __exit__(self, *a):
+                lines.level -= 1
+
+        return _Ctx()
+
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+
+@dataclass
+class V:
+    """An emitted value: one Python expression per component."""
+
+    comps: list[str]
+    vector: bool = False
+
+    @property
+    def s(self) -> str:
+        return self.comps[0]
+
+
+_ATOM = None
+
+
+def _atomic(code: str) -> bool:
+    """A name, a number or a plain subscript: cheap to repeat, no temporary needed."""
+    import re
+
+    global _ATOM
+    if _ATOM is None:
+        _ATOM = re.compile(r"^(?:[A-Za-z_]\w*(?:\[[\w, ]+\])?|\(?-?[0-9.e+-]+\)?)$")
+    return bool(_ATOM.match(code))
+
+
+@dataclass
+class Binding:
+    """A particle variable bound to one concrete set at an index variable."""
+
+    set: str
+    index: str
+
+
+@dataclass
+class Args:
+    """A kernel's arguments: name in the kernel → Python expression in the driver."""
+
+    items: dict[str, str] = field(default_factory=dict)
+
+    def add(self, name: str, driver: str) -> str:
+        self.items.setdefault(name, driver)
+        return name
+
+
+@dataclass
+class Kernel:
+    name: str
+    doc: str
+    args: Args
+    body: Lines
+    returns: str | None = None
+
+    def source(self) -> str:
+        params = ", ".join(self.args.items)
+        out = [KERNEL_DECORATOR, f"def {self.name}({params}):"]
+        if self.doc:
+            out.append(f'    """{self.doc}"""')
+        out.append(self.body.text() or "    pass")
+        if self.returns:
+            out.append(f"    return {self.returns}")
+        return "\n".join(out)
+
+    def call(self) -> str:
+        return f"{self.name}({', '.join(self.args.items.values())})"
+
+
+# --------------------------------------------------------------------------- expressions
+
+
+class ExprEmitter:
+    """Emits expressions and statements inside one kernel (or the driver, ``kernel=None``)."""
+
+    def __init__(self, gen: "ModuleGen", lines: Lines, args: Args | None):
+        self.gen = gen
+        self.lines = lines
+        self.args = args  # None: driver code
+        self.scopes: list[dict[str, V]] = [{}]
+        self.particles: dict[str, Binding] = {}
+        self.bare: Binding | None = None  # bare property names (integrator blocks, inits)
+        self.contacts: dict[str, tuple[str, str]] = {}  # contact name -> (array arg, k var)
+        self.derived: list[tuple[ir.Diff, str, str]] = []  # (node, buffer arg, index)
+        self.outer: dict[str, V] = {}  # driver locals visible inside the kernel
+        # kernels name their locals on their own, so equal loops give equal kernels
+        self.namer = Namer() if args is not None else gen.namer
+        if args is not None:
+            self.namer.used |= {c for cs in gen.param_comps.values() for c in cs}
+
+    # ---- helpers
+    @property
+    def in_kernel(self) -> bool:
+        return self.args is not None
+
+    def tmp(self, v: V, base: str = "t") -> V:
+        if not v.vector:
+            if _atomic(v.s):
+                return v
+            name = self.namer.fresh(f"_{base}")
+            self.lines.add(f"{name} = {v.s}")
+            return V([name])
+        names = []
+        stem = self.namer.fresh(f"_{base}")
+        for a, c in enumerate(v.comps):
+            if _atomic(c):
+                names.append(c)
+                continue
+            nm = f"{stem}_{a}"
+            self.namer.used.add(nm)
+            self.lines.add(f"{nm} = {c}")
+            names.append(nm)
+        return V(names, True)
+
+    def reserve_outer(self) -> None:
+        for v in self.outer.values():
+            self.namer.used.update(v.comps)
+
+    def lookup(self, name: str) -> V | None:
+        for sc in reversed(self.scopes):
+            if name in sc:
+                return sc[name]
+        if name in self.outer:
+            v = self.outer[name]
+            if self.in_kernel:
+                for c in v.comps:
+                    self.args.add(c, c)
+            return v
+        return None
+
+    def param(self, name: str) -> V:
+        comps = self.gen.param_comps[name]
+        if self.in_kernel:
+            for c in comps:
+                self.args.add(c, c)
+        return V(list(comps), len(comps) > 1 or self.gen.param_is_vector[name])
+
+    def array(self, set_name: str, prop: str) -> str:
+        name = f"A_{ascii_name(set_name)}_{ascii_name(prop)}"
+        if self.in_kernel:
+            self.args.add(name, f"S[{set_name!r}].arrays[{prop!r}]")
+        return name
+
+    def prop(self, b: Binding, prop: str, node: ir.Node) -> V:
+        if prop not in self.gen.allocated(b.set) and prop != "pos":
+            raise CodegenError(node, f"property {prop!r} of {b.set!r} is not allocated")
+        arr = self.array(b.set, prop)
+        if self.gen.is_vector_prop(b.set, prop):
+            return V([f"{arr}[{b.index}, {a}]" for a in range(self.gen.dim)], True)
+        return V([f"{arr}[{b.index}]"])
+
+    def vec_of(self, v: V) -> V:
+        if v.vector:
+            return v
+        s = self.tmp(v)
+        return V([s.s] * self.gen.dim, True)
+
+    # ---- expressions
+    def expr(self, e: ir.Expr) -> V:
+        hoisted = self.gen.hoisted_value(e, self)
+        if hoisted is not None:
+            return hoisted
+        m = getattr(self, "_e_" + type(e).__name__, None)
+        if m is None:
+            raise CodegenError(e, f"cannot generate code for {type(e).__name__}")
+        return m(e)
+
+    def _e_Num(self, e: ir.Num) -> V:
+        factor = e.ann.get("si_factor", 1.0) if e.unit is not None else 1.0
+        t = e.ann.get("type")
+        if isinstance(e.value, int) and factor == 1.0 and t is not None and t.kind == "integer":
+            return V([str(e.value)])
+        return V([repr(float(e.value) * float(factor))])
+
+    def _e_Name(self, e: ir.Name) -> V:
+        sym = e.ann.get("symbol")
+        kind = getattr(sym, "kind", None)
+        v = self.lookup(e.id)
+        if v is not None and kind in (None, "local"):
+            return v
+        if kind == "param":
+            return self.param(e.id)
+        if kind == "property":
+            if self.bare is None:
+                raise CodegenError(e, f"property {e.id!r} used outside an integrator block")
+            return self.prop(self.bare, e.id, e)
+        if kind == "contact":
+            if e.id not in self.contacts:
+                raise CodegenError(e, f"contact {e.id!r} used outside a neighbour loop")
+            arr, k = self.contacts[e.id]
+            comps = self.gen.contact_components[e.id]
+            if comps > 1:
+                return V([f"{arr}[{k}, {a}]" for a in range(comps)], True)
+            return V([f"{arr}[{k}, 0]"])
+        if kind == "builtin" or (sym is None and e.id in ("time", "step")):
+            if e.id == "time":
+                return V([self.args.add("t_now", "self.time") if self.in_kernel else "self.time"])
+            if e.id == "step":
+                return V([self.args.add("step_no", "self.step") if self.in_kernel else "self.step"])
+        if v is not None:
+            return v
+        raise CodegenError(e, f"cannot use {e.id!r} here")
+
+    def _e_Attr(self, e: ir.Attr) -> V:
+        if isinstance(e.value, ir.Name) and e.value.id in self.particles:
+            b = self.particles[e.value.id]
+            if e.attr == "id":
+                return V([f"{self.array(b.set, 'id')}[{b.index}]"])
+            return self.prop(b, e.attr, e)
+        base = self.expr(e.value)
+        if not base.vector or e.attr not in "xyz" or len(e.attr) != 1:
+            raise CodegenError(e, f"no component {e.attr!r} here")
+        a = "xyz".index(e.attr)
+        if a >= len(base.comps):
+            raise CodegenError(e, f"no component {e.attr!r} in a {len(base.comps)}-d vector")
+        return V([base.comps[a]])
+
+    def _e_Unary(self, e: ir.Unary) -> V:
+        v = self.expr(e.operand)
+        if e.op == "-":
+            return V([f"(-{c})" for c in v.comps], v.vector)
+        if e.op == "not":
+            return V([f"(not {v.s})"])
+        return v
+
+    def _e_BinOp(self, e: ir.BinOp) -> V:
+        op = e.op
+        if op in ("and", "or"):
+            a, b = self.expr(e.left), self.expr(e.right)
+            return V([f"({a.s} {op} {b.s})"])
+        if op in ir.COMPARE_OPS:
+            a, b = self.expr(e.left), self.expr(e.right)
+            return V([f"({a.s} {op} {b.s})"])
+        if op == "^":
+            return self._power(e)
+        a, b = self.expr(e.left), self.expr(e.right)
+        if op == "·":
+            a, b = self.tmp(a), self.tmp(b)
+            return V(["(" + " + ".join(f"{x} * {y}" for x, y in zip(a.comps, b.comps)) + ")"])
+        if op == "×":
+            a, b = self.tmp(a), self.tmp(b)
+            x, y = a.comps, b.comps
+            if len(x) == 2:
+                return V([f"({x[0]} * {y[1]} - {x[1]} * {y[0]})"])
+            return V([f"({x[1]} * {y[2]} - {x[2]} * {y[1]})",
+                      f"({x[2]} * {y[0]} - {x[0]} * {y[2]})",
+                      f"({x[0]} * {y[1]} - {x[1]} * {y[0]})"], True)
+        if a.vector or b.vector:
+            if not a.vector:
+                a = self.tmp(a)
+            if not b.vector:
+                b = self.tmp(b)
+            n = len(a.comps) if a.vector else len(b.comps)
+            ac = a.comps if a.vector else [a.s] * n
+            bc = b.comps if b.vector else [b.s] * n
+            return self.tmp(V([f"({x} {op} {y})" for x, y in zip(ac, bc)], True))
+        return V([f"({a.s} {op} {b.s})"])
+
+    def _power(self, e: ir.BinOp) -> V:
+        base = self.expr(e.left)
+        ex = e.right
+        n = None
+        if isinstance(ex, ir.Num) and ex.unit is None and float(ex.value).is_integer():
+            n = int(ex.value)
+        elif isinstance(ex, ir.Unary) and ex.op == "-" and isinstance(ex.operand, ir.Num) \
+                and float(ex.operand.value).is_integer():
+            n = -int(ex.operand.value)
+        if n is not None and -4 <= n <= 4:
+            if n == 0:
+                return V(["1.0"])
+            b = self.tmp(base)
+            prod = " * ".join([b.s] * abs(n))
+            return V([f"({prod})" if n > 0 else f"(1.0 / ({prod}))"])
+        p = self.expr(ex)
+        return V([f"({base.s} ** {p.s})"])
+
+    def _e_IfExp(self, e: ir.IfExp) -> V:
+        c = self.tmp(self.expr(e.cond))
+        a, b = self.expr(e.then), self.expr(e.orelse)
+        if a.vector or b.vector:
+            a, b = self.vec_of(a), self.vec_of(b)
+            return self.tmp(V([f"({x} if {c.s} else {y})" for x, y in zip(a.comps, b.comps)], True))
+        return V([f"({a.s} if {c.s} else {b.s})"])
+
+    def _e_Call(self, e: ir.Call) -> V:
+        f = e.func
+        sym = e.ann.get("symbol")
+        if getattr(sym, "kind", None) == "extern" or f in self.gen.externs:
+            args = [self.expr(a) for a in e.args]
+            flat = [c for a in args for c in a.comps]
+            return V([f"X_{ascii_name(f)}({', '.join(flat)})"])
+        if f == "vec":
+            comps = [self.expr(a).s for a in e.args]
+            return self.tmp(V(comps, True))
+        if f in ("dot", "cross"):
+            return self._e_BinOp(ir.BinOp(op="·" if f == "dot" else "×", left=e.args[0],
+                                          right=e.args[1], span=e.span))
+        if f == "norm":
+            v = self.tmp(self.expr(e.args[0]))
+            return V(["math.sqrt(" + " + ".join(f"{c} * {c}" for c in v.comps) + ")"])
+        if f == "normalize":
+            v = self.tmp(self.expr(e.args[0]))
+            nrm = self.tmp(V(["math.sqrt(" + " + ".join(f"{c} * {c}" for c in v.comps) + ")"]))
+            return self.tmp(V([f"({c} / {nrm.s})" for c in v.comps], True))
+        if f == "random":
+            return V(["np.random.random()"])
+        if f == "gauss":
+            return V(["np.random.standard_normal()"])
+        if f in ("min", "max"):
+            args = [self.expr(a).s for a in e.args]
+            return V([f"{f}({', '.join(args)})"])
+        if f == "pow":
+            a, b = self.expr(e.args[0]), self.expr(e.args[1])
+            return V([f"({a.s} ** {b.s})"])
+        if f == "fma":
+            a, b, c = (self.expr(x).s for x in e.args)
+            return V([f"({a} * {b} + {c})"])  # numba has no fused multiply-add in math
+        if f in ("floor", "ceil"):
+            return V([f"float({MATH[f]}({self.expr(e.args[0]).s}))"])
+        if f in MATH:
+            args = [self.expr(a).s for a in e.args]
+            return V([f"{MATH[f]}({', '.join(args)})"])
+        if f in ("removed", "count") and not self.in_kernel:
+            return self.gen.driver_scene_call(e)
+        raise CodegenError(e, f"cannot generate code for a call of {f!r} here")
+
+    def _e_Diff(self, e: ir.Diff) -> V:
+        for node, buf, index in self.derived:
+            if node == e:
+                if self.gen.diff_is_vector(e):
+                    return V([f"{buf}[{index}, {a}]" for a in range(self.gen.dim)], True)
+                return V([f"{buf}[{index}]"])
+        raise CodegenError(e, "a differential operator is only available in an integrator "
+                              "block or a particle loop over its set")
+
+    def _e_Reduction(self, e: ir.Reduction) -> V:
+        if self.in_kernel:
+            raise CodegenError(e, "a reduction inside a particle loop is not supported; "
+                                  "compute it with `let` before the loop")
+        return self.gen.reduction_call(e, self)
+
+    # ---- statements
+    def stmts(self, body) -> None:
+        for s in body:
+            self.gen.comment(self.lines, s)
+            m = getattr(self, "_s_" + type(s).__name__, None)
+            if m is None:
+                raise CodegenError(s, f"`{type(s).__name__.lower()}` is not allowed here")
+            m(s)
+
+    def _s_Let(self, s: ir.Let) -> None:
+        v = self.expr(s.value)
+        base = self.namer.fresh(f"l_{s.name}")
+        if v.vector:
+            names = [f"{base}_{a}" for a in range(len(v.comps))]
+            self.namer.used.update(names)
+            for n, c in zip(names, v.comps):
+                self.lines.add(f"{n} = {c}")
+            self.scopes[-1][s.name] = V(names, True)
+        else:
+            self.lines.add(f"{base} = {v.s}")
+            self.scopes[-1][s.name] = V([base])
+
+    def _target(self, t: ir.Expr) -> V | None:
+        if isinstance(t, ir.Name):
+            sym = t.ann.get("symbol")
+            kind = getattr(sym, "kind", None)
+            if kind == "contact":
+                return self._e_Name(t)
+            for sc in reversed(self.scopes):
+                if t.id in sc:
+                    return sc[t.id]
+            raise CodegenError(t, f"cannot assign {t.id!r} here (an outer variable of a loop)")
+        if isinstance(t, ir.Attr) and isinstance(t.value, ir.Name):
+            b = self.particles.get(t.value.id)
+            if b is None:
+                raise CodegenError(t, "only a property of a loop particle can be assigned")
+            if b.index != "i":
+                raise CodegenError(t, f"writing a property of the neighbour {t.value.id!r} is "
+                                      "not supported: write to the particle of the outer loop")
+            if t.attr not in self.gen.allocated(b.set):
+                return None  # dropped by liveness: written but never read
+            return self.prop(b, t.attr, t)
+        raise CodegenError(t, "cannot assign to this expression")
+
+    def _s_Assign(self, s: ir.Assign) -> None:
+        target = self._target(s.target)
+        if target is None:
+            self.lines.add("pass  # property never read: not allocated")
+            return
+        v = self.expr(s.value)
+        if target.vector and not v.vector:
+            v = self.vec_of(v)
+        v = self.tmp(v, "rhs") if s.op == "=" and target.vector else v
+        op = s.op
+        for tc, c in zip(target.comps, v.comps):
+            self.lines.add(f"{tc} {op} {c}")
+
+    def _s_If(self, s: ir.If) -> None:
+        c = self.expr(s.cond)
+        self.lines.add(f"if {c.s}:")
+        with self.lines.indent():
+            self.scopes.append({})
+            self.stmts(s.body) if s.body else self.lines.add("pass")
+            self.scopes.pop()
+        if s.orelse:
+            self.lines.add("else:")
+            with self.lines.indent():
+                self.scopes.append({})
+                self.stmts(s.orelse)
+                self.scopes.pop()
+
+    def _s_Foreach(self, s: ir.Foreach) -> None:
+        if s.neighbours_of is None:
+            raise CodegenError(s, "a particle loop inside a particle loop is not supported "
+                                  "(use a neighbour loop)")
+        self.gen.neighbour_loop(self, s)
+
+
+# --------------------------------------------------------------------------- the module
+
+
+class ModuleGen:
+    def __init__(self, ctx, path: str = "<string>"):
+        self.ctx = ctx
+        self.program: ir.Program = ctx.program
+        self.path = path
+        self.namer = Namer()
+        self.kernels: list[Kernel] = []
+        self.source_lines = ctx.source.splitlines()
+        live = ctx.facts.get("liveness")
+        self.live_sets = getattr(live, "sets", {}) or {}
+        self.resolve = ctx.facts.get("resolve")
+        ops = ctx.facts.get("operators")
+        self.hoisted_nodes = list(getattr(ops, "hoisted", []) or [])
+        self.sets = {s.name: s for s in self.program.of(ir.ParticleSet)}
+        self.props = {s.name: {p.name: p for p in s.props} for s in self.sets.values()}
+        self.nlists = {n.name: n for n in self.program.of(ir.Neighbours)}
+        self.contacts_decl = {c.name: c for c in self.program.of(ir.Contact)}
+        self.externs = {x.name: x for x in self.program.of(ir.Extern)}
+        self.params = self.program.of(ir.Param)
+        domains = self.program.of(ir.Domain)
+        if len(domains) != 1:
+            raise CodegenError(domains[1] if domains else None,
+                               "a runnable scene needs exactly one domain")
+        self.domain = domains[0]
+        self.dim = len(self.domain.axes)
+        self.param_comps: dict[str, list[str]] = {}
+        self.param_is_vector: dict[str, bool] = {}
+        for p in self.params:
+            vec = self._is_vector_type(p)
+            base = self.namer.fresh(f"P_{p.name}")
+            self.param_is_vector[p.name] = vec
+            if vec:
+                comps = [f"{base}_{a}" for a in range(self.dim)]
+                self.namer.used.update(comps)
+                self.param_comps[p.name] = comps
+            else:
+                self.param_comps[p.name] = [base]
+        self.contact_components = {
+            c.name: (self.dim if (c.type and c.type.kind == "vector") else 1)
+            for c in self.contacts_decl.values()
+        }
+        self.buffers: dict[str, str] = {}  # name -> numpy allocation expression (driver)
+        self.sources_of: dict[str, set[str]] = {}  # nlist -> sets used as p in its loops
+        self.grid_sets: set[str] = {
+            s.name for s in self.sets.values() if len(s.layouts) == 1 and s.layouts[0].kind == "grid"
+        }
+        self.dcpse_sets: set[str] = set()
+        self.state_props: dict[str, list[str]] = {}
+        self._hoist_counter = 0
+        self.prime_lines = Lines(2)
+        self.hoist_values: list[tuple[ir.Expr, str, V]] = []
+
+    # ---- facts
+    def _is_vector_type(self, p: ir.Param) -> bool:
+        if p.type is not None and p.type.kind == "vector":
+            return True
+        sym = self.resolve.globals.symbols.get(p.name) if self.resolve is not None else None
+        t = getattr(sym, "type", None)
+        if t is not None and t.kind == "vector":
+            return True
+        vt = p.value.ann.get("type") if p.value is not None else None
+        return vt is not None and vt.kind == "vector"
+
+    def allocated(self, set_name: str) -> tuple[str, ...]:
+        s = self.live_sets.get(set_name)
+        if s is not None:
+            return tuple(s.allocated)
+        return ("pos",) + tuple(self.props[set_name])
+
+    def ghosted(self, set_name: str) -> tuple[str, ...]:
+        s = self.live_sets.get(set_name)
+        if s is not None:
+            return tuple(x for x in s.ghosted if x not in ("pos", "id"))
+        return tuple(self.props[set_name])
+
+    def is_vector_prop(self, set_name: str, prop: str) -> bool:
+        if prop == "pos":
+            return True
+        if prop == "id":
+            return False
+        p = self.props[set_name].get(prop)
+        return p is not None and p.type is not None and p.type.kind == "vector"
+
+    def diff_is_vector(self, e: ir.Diff) -> bool:
+        return e.op == "grad"
+
+    def comment(self, lines: Lines, node: ir.Node) -> None:
+        ln = node.span.line
+        if 0 < ln <= len(self.source_lines):
+            text = self.source_lines[ln - 1].strip()
+            if text:
+                lines.add(f"# {ln}: {text}")
+
+    # ---- hoisted invariants: evaluated once in the driver, passed to the kernel
+    def hoisted_value(self, e: ir.Expr, em: ExprEmitter) -> V | None:
+        if not em.in_kernel or "hoist" not in e.ann:
+            return None
+        for node, name, v in self.hoist_values:
+            if node is e:
+                for c in v.comps:
+                    em.args.add(c, c)
+                return v
+        return None
+
+    def prepare_hoists(self, body, driver: ExprEmitter) -> None:
+        """Evaluate the invariants of a loop body that read only params, before the loop."""
+        for node in self._walk(body):
+            if isinstance(node, ir.Expr) and "hoist" in node.ann and self._params_only(node):
+                if any(n is node for n, _, _ in self.hoist_values):
+                    continue
+                v = driver.tmp(driver.expr(node), "inv")
+                if not v.vector and _atomic(v.s) and not v.s.startswith("_"):
+                    name = self.namer.fresh("_inv")
+                    driver.lines.add(f"{name} = {v.s}")
+                    v = V([name])
+                self.hoist_values.append((node, "", v))
+
+    def _params_only(self, e: ir.Expr) -> bool:
+        for n in e.walk():
+            if isinstance(n, ir.Name):
+                if getattr(n.ann.get("symbol"), "kind", None) != "param":
+                    return False
+            elif isinstance(n, (ir.Attr, ir.Diff, ir.Reduction)):
+                return False
+            elif isinstance(n, ir.Call) and n.func in ("random", "gauss"):
+                return False
+        return True
+
+    @staticmethod
+    def _walk(body):
+        for s in body:
+            yield from s.walk()
+
+    # ---- kernels
+    def new_kernel(self, base: str, doc: str) -> tuple[Kernel, ExprEmitter]:
+        k = Kernel(self.namer.fresh(f"k_{base}"), doc, Args(), Lines(1))
+        em = ExprEmitter(self, k.body, k.args)
+        self.kernels.append(k)
+        return k, em
+
+    def particle_loop(self, driver: ExprEmitter, s: ir.Foreach, what: str) -> None:
+        """A top-level ``foreach p in set`` → one kernel, called from the driver."""
+        if s.set not in self.sets:
+            raise CodegenError(s, f"unknown particle set {s.set!r}")
+        self.prepare_hoists(s.body, driver)
+        k, em = self.new_kernel(f"{what}_{s.set}", f"line {s.span.line}: foreach {s.var} in {s.set}")
+        em.outer = self._visible(driver)
+        em.reserve_outer()
+        n = k.args.add(f"n_{ascii_name(s.set)}", f"S[{s.set!r}].n_local")
+        em.particles[s.var] = Binding(s.set, "i")
+        em.derived = self._derived_for_loop(s, em)
+        k.body.add(f"for i in range({n}):")
+        with k.body.indent():
+            em.stmts(s.body)
+        if self._has_neighbour_loop(s.body) or em.derived:
+            driver.lines.add("self._sync()")
+            self._compute_derived_for_loop(driver, s)
+        driver.lines.add(k.call())
+
+    def _visible(self, em: ExprEmitter) -> dict[str, V]:
+        out = dict(em.outer)
+        for sc in em.scopes:
+            out.update(sc)
+        return out
+
+    def _has_neighbour_loop(self, body) -> bool:
+        return any(isinstance(n, ir.Foreach) and n.neighbours_of for n in self._walk(body))
+
+    def neighbour_loop(self, em: ExprEmitter, s: ir.Foreach) -> None:
+        outer = em.particles.get(s.neighbours_of)
+        if outer is None or outer.index != "i":
+            raise CodegenError(s, "a neighbour loop must be directly inside a particle loop")
+        nl = self._nlist_of(s, outer.set)
+        self.sources_of.setdefault(nl.name, set()).add(outer.set)
+        cut2 = em.args.add(f"cut2_{ascii_name(nl.name)}", f"self.cut2[{nl.name!r}]")
+        contacts = [c for c in self.contacts_decl.values() if c.nlist == nl.name]
+        for t in nl.sets:
+            key = f"{ascii_name(outer.set)}_{ascii_name(t)}"
+            blk = f"self.scene.lists[{nl.name!r}].blocks[({outer.set!r}, {t!r})]"
+            start = em.args.add(f"nb_start_{key}", f"{blk}.start")
+            index = em.args.add(f"nb_index_{key}", f"{blk}.index")
+            em.lines.add(f"# neighbours of {s.neighbours_of} in {t}")
+            em.lines.add(f"for k_{key} in range({start}[i], {start}[i + 1]):")
+            with em.lines.indent():
+                em.lines.add(f"j = {index}[k_{key}]")
+                pi = em.array(outer.set, "pos")
+                pj = em.array(t, "pos")
+                d2 = " + ".join(f"({pi}[i, {a}] - {pj}[j, {a}]) ** 2" for a in range(self.dim))
+                em.lines.add(f"if {d2} >= {cut2}:")
+                with em.lines.indent():
+                    for c in contacts:
+                        arr = em.args.add(f"C_{ascii_name(c.name)}_{key}",
+                                          f"self.scene.contacts[{c.name!r}].values[({outer.set!r}, {t!r})]")
+                        touch = em.args.add(f"T_{ascii_name(c.name)}_{key}",
+                                            f"self.scene.contacts[{c.name!r}].touch[({outer.set!r}, {t!r})]")
+                        init = em.args.add(f"I_{ascii_name(c.name)}",
+                                           f"self.scene.contacts[{c.name!r}].init")
+                        em.lines.add(f"{touch}[k_{key}] = 0  # the contact ends")
+                        for a in range(self.contact_components[c.name]):
+                            em.lines.add(f"{arr}[k_{key}, {a}] = {init}[{a}]")
+                    em.lines.add("continue")
+                saved_contacts = dict(em.contacts)
+                for c in contacts:
+                    arr = f"C_{ascii_name(c.name)}_{key}"
+                    em.lines.add(f"T_{ascii_name(c.name)}_{key}[k_{key}] = 1")
+                    em.contacts[c.name] = (arr, f"k_{key}")
+                em.particles[s.var] = Binding(t, "j")
+                em.scopes.append({})
+                em.stmts(s.body)
+                em.scopes.pop()
+                del em.particles[s.var]
+                em.contacts = saved_contacts
+
+    def _nlist_of(self, s: ir.Foreach, set_name: str) -> ir.Neighbours:
+        if s.nlist:
+            return self.nlists[s.nlist]
+        cands = [n for n in self.nlists.values() if set_name in n.sets]
+        if len(cands) != 1:
+            raise CodegenError(s, f"name the neighbour list of {set_name!r}")
+        return cands[0]
+
+    # ---- derived operator fields
+    def _derived_nodes(self, body) -> list[ir.Diff]:
+        out: list[ir.Diff] = []
+        for n in self._walk(body):
+            if isinstance(n, ir.Diff) and not any(n == m for m in out):
+                out.append(n)
+        return out
+
+    def _operand_prop(self, d: ir.Diff) -> str:
+        o = d.operand
+        if isinstance(o, ir.Name):
+            return o.id
+        if isinstance(o, ir.Attr):
+            return o.attr
+        raise CodegenError(d, "a differential operator applies to a property")
+
+    def _buffer_for(self, d: ir.Diff, set_name: str) -> str:
+        key = (d.op, self._operand_prop(d), d.axis, set_name)
+        name = f"D_{d.op}_{ascii_name(key[1])}" + (f"_{d.axis}" if d.axis else "")
+        name = f"{name}_{ascii_name(set_name)}"
+        self.buffers[name] = (set_name, self.dim if d.op == "grad" else 1)
+        return name
+
+    def _derived_for_loop(self, s: ir.Foreach, em: ExprEmitter):
+        out = []
+        for d in self._derived_nodes(s.body):
+            buf = self._buffer_for(d, s.set)
+            em.args.add(buf, f"self.buf[{buf!r}]")
+            out.append((d, buf, "i"))
+        return out
+
+    def _compute_derived_for_loop(self, driver: ExprEmitter, s: ir.Foreach) -> None:
+        for d in self._derived_nodes(s.body):
+            self._compute_derived(driver, d, s.set)
+
+    def _compute_derived(self, driver: ExprEmitter, d: ir.Diff, set_name: str) -> None:
+        buf = self._buffer_for(d, set_name)
+        prop = self._operand_prop(d)
+        op = self._operator_object(set_name)
+        u = f"S[{set_name!r}].arrays[{prop!r}]"
+        if d.op == "lap":
+            driver.lines.add(f"{op}.laplacian({u}, self.buf[{buf!r}])")
+        elif d.op == "grad":
+            driver.lines.add(f"{op}.gradient({u}, self.buf[{buf!r}])")
+        elif d.op == "partial":
+            driver.lines.add(f"{op}.diff({u}, {'xyz'.index(d.axis or 'x')}, self.buf[{buf!r}])")
+        else:
+            raise CodegenError(d, f"the operator {d.op!r} is not supported by the runtime yet")
+
+    def _operator_object(self, set_name: str) -> str:
+        if set_name not in self.grid_sets:
+            self.dcpse_sets.add(set_name)
+        return f"self.ops[{set_name!r}]"
+
+    # ---- reductions (driver)
+    def reduction_call(self, e: ir.Reduction, driver: ExprEmitter) -> V:
+        if e.op == "count":
+            return V([f"rt.count(S[{e.set!r}], self.comm)"])
+        k, em = self.new_kernel(f"{e.op}_{e.set}", f"line {e.span.line}: {e.op} over {e.set}")
+        em.outer = self._visible(driver)
+        em.reserve_outer()
+        n = k.args.add(f"n_{ascii_name(e.set)}", f"S[{e.set!r}].n_local")
+        em.particles[e.var] = Binding(e.set, "i")
+        body = Lines(2)
+        em.lines = body
+        v = em.expr(e.expr)
+        ncomp = len(v.comps)
+        acc = [f"acc_{a}" for a in range(ncomp)]
+        for a in acc:
+            init = {"sum": "0.0", "mean": "0.0", "min": "np.inf", "max": "-np.inf"}[e.op]
+            k.body.add(f"{a} = {init}")
+        k.body.add(f"for i in range({n}):")
+        k.body.lines.extend(body.lines)
+        with k.body.indent():
+            for a, c in zip(acc, v.comps):
+                if e.op in ("sum", "mean"):
+                    k.body.add(f"{a} += {c}")
+                else:
+                    k.body.add(f"{a} = {e.op}({a}, {c})")
+        k.returns = ", ".join(acc) + ("," if ncomp == 1 else "")
+        res = self.namer.fresh("_red")
+        driver.lines.add(f"{res} = drv.allreduce_tuple({k.call()}, {e.op!r}, self.comm)")
+        if e.op == "mean":
+            driver.lines.add(f"{res} = tuple(x / max(rt.count(S[{e.set!r}], self.comm), 1) for x in {res})")
+        if ncomp == 1:
+            return V([f"{res}[0]"])
+        return V([f"{res}[{a}]" for a in range(ncomp)], True)
+
+    def driver_scene_call(self, e: ir.Call) -> V:
+        arg = e.args[0] if e.args else None
+        name = arg.id if isinstance(arg, ir.Name) else None
+        if e.func == "removed" and name in self.sets:
+            return V([f"rt.removed(S[{name!r}], self.comm)"])
+        raise CodegenError(e, f"cannot generate code for {e.func!r} here")
+
+    # ---- integrators
+    def integrate(self, driver: ExprEmitter, s: ir.Integrate) -> None:
+        if s.set not in self.sets:
+            raise CodegenError(s, f"unknown particle set {s.set!r}")
+        eqs = [x for x in s.body if isinstance(x, ir.Equation)]
+        stmts = [x for x in s.body if not isinstance(x, ir.Equation)]
+        if not eqs:
+            raise CodegenError(s, "an integrator block needs at least one equation")
+        st = self.state_props.setdefault(s.set, [])
+        for eq in eqs:
+            if eq.target not in st:
+                st.append(eq.target)
+        m = s.method
+        ps = f"S[{s.set!r}]"
+        if m == "euler":
+            self._run_stmts(driver, stmts)
+            rhs = self._rhs_kernel(driver, s, eqs, "euler")
+            for eq in eqs:
+                self._axpy(driver, s.set, eq.target, rhs[eq.target], "P_dt_step")
+        elif m == "leapfrog":
+            self._run_stmts(driver, stmts)
+            for eq in eqs:
+                rhs = self._rhs_kernel(driver, s, [eq], "leapfrog")
+                self._axpy(driver, s.set, eq.target, rhs[eq.target], "P_dt_step")
+                if eq.target == "pos":
+                    self._after_drift(driver, s.set)
+        elif m == "rk4":
+            self._rk4(driver, s, stmts, eqs)
+        elif m == "verlet":
+            self._verlet(driver, s, stmts, eqs)
+        else:
+            raise CodegenError(s, f"unknown integrator {m!r}")
+        del ps
+
+    def _run_stmts(self, driver: ExprEmitter, stmts) -> None:
+        driver.stmts(stmts)
+
+    def _rhs_kernel(self, driver: ExprEmitter, s: ir.Integrate, eqs, tag: str) -> dict[str, str]:
+        k, em = self.new_kernel(f"rhs_{s.set}", f"line {eqs[0].span.line}: right sides of {s.method} {s.set}")
+        em.outer = self._visible(driver)
+        em.reserve_outer()
+        n = k.args.add(f"n_{ascii_name(s.set)}", f"S[{s.set!r}].n_local")
+        em.bare = Binding(s.set, "i")
+        derived = self._derived_nodes(eqs)
+        for d in derived:
+            buf = self._buffer_for(d, s.set)
+            em.args.add(buf, f"self.buf[{buf!r}]")
+            em.derived.append((d, buf, "i"))
+        out = {}
+        k.body.add(f"for i in range({n}):")
+        with k.body.indent():
+            for eq in eqs:
+                self.comment(k.body, eq)
+                v = em.expr(eq.rhs)
+                buf = f"R_{ascii_name(eq.target)}_{ascii_name(s.set)}"
+                vector = self.is_vector_prop(s.set, eq.target)
+                self.buffers[buf] = (s.set, self.dim if vector else 1)
+                k.args.add(buf, f"self.buf[{buf!r}]")
+                if vector:
+                    v = em.vec_of(v)
+                    for a, c in enumerate(v.comps):
+                        k.body.add(f"{buf}[i, {a}] = {c}")
+                else:
+                    k.body.add(f"{buf}[i] = {v.s}")
+                out[eq.target] = buf
+        if derived and any(self._needs_sync(s.set) for _ in [0]):
+            driver.lines.add("self._sync()")
+        for d in derived:
+            self._compute_derived(driver, d, s.set)
+        driver.lines.add(k.call())
+        return out
+
+    def _needs_sync(self, set_name: str) -> bool:
+        return set_name not in self.grid_sets
+
+    def _axpy(self, driver: ExprEmitter, set_name: str, prop: str, buf: str, dt: str,
+              factor: str = "1.0") -> None:
+        n = f"S[{set_name!r}].n_local"
+        driver.lines.add(f"drv.axpy(S[{set_name!r}].arrays[{prop!r}], self.buf[{buf!r}], "
+                         f"{factor} * {dt}, {n})")
+
+    def _after_drift(self, driver: ExprEmitter, set_name: str) -> None:
+        if any(b == "wall" for b in self._boundaries()):
+            driver.lines.add(f"self.scene.apply_walls({set_name!r}, "
+                             f"{'v' if 'v' in self.allocated(set_name) else None!r})")
+
+    def _boundaries(self) -> tuple[str, ...]:
+        b = tuple(self.domain.boundaries)
+        return tuple((x or "open") for x in b) if b else ("open",) * self.dim
+
+    def _rk4(self, driver: ExprEmitter, s: ir.Integrate, stmts, eqs) -> None:
+        L = driver.lines
+        targets = [eq.target for eq in eqs]
+        L.add(f"ps = S[{s.set!r}]")
+        L.add("n = ps.n_local")
+        L.add(f"y0 = {{name: ps.arrays[name][:n].copy() for name in {targets!r}}}")
+        L.add(f"acc = {{name: np.zeros_like(y0[name]) for name in {targets!r}}}")
+        L.add("for stage, (c_in, w) in enumerate(drv.RK4_TABLEAU):")
+        with L.indent():
+            L.add("if stage > 0:")
+            with L.indent():
+                for t in targets:
+                    L.add(f"ps.arrays[{t!r}][:n] = y0[{t!r}] + (c_in * P_dt_step) * "
+                          f"self.buf[{'R_' + ascii_name(t) + '_' + ascii_name(s.set)!r}][:n]")
+            self._run_stmts(driver, stmts)
+            rhs = self._rhs_kernel(driver, s, eqs, "rk4")
+            for t in targets:
+                L.add(f"acc[{t!r}] += w * self.buf[{rhs[t]!r}][:n]")
+        for t in targets:
+            L.add(f"ps.arrays[{t!r}][:n] = y0[{t!r}] + (P_dt_step / 6.0) * acc[{t!r}]")
+        if "pos" in targets:
+            self._after_drift(driver, s.set)
+
+    def _verlet(self, driver: ExprEmitter, s: ir.Integrate, stmts, eqs) -> None:
+        drift = [eq for eq in eqs if eq.target == "pos"]
+        kicks = [eq for eq in eqs if eq.target != "pos"]
+        if len(drift) != 1 or not kicks:
+            raise CodegenError(s, "verlet needs `∂pos/∂t = v` and at least one `∂v/∂t = …`")
+        L = driver.lines
+        flag = f"verlet_ready_{ascii_name(s.set)}"
+        # prime(): the accelerations at the initial positions, before step 0's output
+        pe = DriverEmitter(self, self.prime_lines, "prime")
+        pe.outer = self._visible(driver)
+        self.prime_lines.add(f"if not self.flags.get({flag!r}):")
+        with self.prime_lines.indent():
+            self._run_stmts(pe, stmts)
+            acc = self._rhs_kernel(pe, s, kicks, "verlet")
+            self.prime_lines.add(f"self.flags[{flag!r}] = True")
+        L.add(f"if not self.flags.get({flag!r}):")
+        with L.indent():
+            L.add("self.prime()")
+        for eq in kicks:
+            self._axpy(driver, s.set, eq.target, acc[eq.target], "P_dt_step", "0.5")
+        rhs = self._rhs_kernel(driver, s, drift, "verlet")
+        self._axpy(driver, s.set, "pos", rhs["pos"], "P_dt_step")
+        self._after_drift(driver, s.set)
+        self._run_stmts(driver, stmts)
+        acc = self._rhs_kernel(driver, s, kicks, "verlet")
+        for eq in kicks:
+            self._axpy(driver, s.set, eq.target, acc[eq.target], "P_dt_step", "0.5")
+
+
+# --------------------------------------------------------------------------- driver statements
+
+
+class DriverEmitter(ExprEmitter):
+    """Statements at the level of ``init`` and ``timeloop`` (Python, not numba)."""
+
+    def __init__(self, gen: ModuleGen, lines: Lines, where: str):
+        super().__init__(gen, lines, None)
+        self.where = where
+
+    def _s_Foreach(self, s: ir.Foreach) -> None:
+        if s.neighbours_of is not None:
+            raise CodegenError(s, "a neighbour loop must be inside a particle loop")
+        self.gen.particle_loop(self, s, self.where)
+
+    def _s_Integrate(self, s: ir.Integrate) -> None:
+        self.gen.integrate(self, s)
+
+    def _s_Every(self, s: ir.Every) -> None:
+        self.gen.every_blocks.append(s)
+
+    def _s_Print(self, s: ir.Print) -> None:
+        self.lines.add(f"self._frame({s.to!r}, {s.set!r}, {tuple(s.props)!r})")
+
+    def _s_Output(self, s: ir.Output) -> None:
+        cols = []
+        for c in s.columns:
+            v = self.expr(c.value)
+            cols.append(f"{c.name!r}: " + (f"({', '.join(v.comps)})" if v.vector else v.s))
+        self.lines.add(f"self._row({s.to!r}, {{{', '.join(cols)}}})")
+
+    def _s_Assign(self, s: ir.Assign) -> None:
+        if isinstance(s.target, ir.Name):
+            return super()._s_Assign(s)
+        raise CodegenError(s, "assign properties inside `foreach p in set`")
+
+    def _s_Equation(self, s: ir.Equation) -> None:
+        raise CodegenError(s, "an equation belongs in an integrator block")
+
+
+def _every_interval(gen: ModuleGen, e: ir.Every) -> str:
+    em = DriverEmitter(gen, Lines(), "every")
+    v = em.expr(e.interval)
+    return f"max(1, int(round({v.s})))"
+
+
+# --------------------------------------------------------------------------- module text
+
+
+def generate(ctx, path: str = "<string>") -> str:
+    """The Python module for a checked program (``ctx`` after the pipeline)."""
+    if ctx.program is None:
+        raise CodegenError(None, "nothing to generate: the program did not parse")
+    gen = ModuleGen(ctx, path)
+    gen.every_blocks = []
+    prog = gen.program
+    out: list[str] = []
+    mod = prog.module
+    name = mod.name if mod else "scene"
+    digest = hashlib.sha256(ctx.source.encode("utf-8", "replace")).hexdigest()[:16]
+
+    params_fn = _make_params(gen)
+    init = _init_method(gen)
+    step = _step_method(gen)
+    observe = _observe_method(gen)
+    build = _build_scene(gen)  # last: the loops above decide lists, buffers and operators
+
+    loops = prog.of(ir.Timeloop)
+    steps_default = "0"
+    dt_code = "1.0"
+    if loops:
+        tl = loops[0]
+        dem = DriverEmitter(gen, Lines(), "tl")
+        dt_code = dem.expr(tl.dt).s
+        if tl.steps is not None:
+            steps_default = f"int(round({dem.expr(tl.steps).s}))"
+        elif tl.until is not None:
+            steps_default = f"int(math.ceil({dem.expr(tl.until).s} / ({dt_code})))"
+
+    out.append(f'"""{name}: generated by ppme from {path} (source sha256 {digest}).')
+    if mod and mod.doc:
+        out.append("")
+        out.append(mod.doc.replace('"""', "'''"))
+    out.append("")
+    out.append("Do not edit: regenerate with `ppme compile`. Run with `python THIS.py --help`.")
+    out.append('"""')
+    out.append("")
+    out.append("import math")
+    out.append("")
+    out.append("import numpy as np")
+    out.append("from numba import njit")
+    out.append("")
+    out.append("import ppme_runtime as rt")
+    out.append("from ppme_runtime import driver as drv")
+    out.append("")
+    out.append(f"NAME = {name!r}")
+    out.append(f"SOURCE_SHA256 = {digest!r}")
+    out.append(f"DIM = {gen.dim}")
+    out.append("")
+    for x in gen.externs.values():
+        out.append(f"X_{ascii_name(x.name)} = None  # {x.module}.{x.name}, jitted at run time")
+    if gen.externs:
+        out.append("")
+        out.append("")
+        out.append("def _load_externs():")
+        out.append("    global " + ", ".join(f"X_{ascii_name(x)}" for x in gen.externs))
+        out.append("    import importlib")
+        for x in gen.externs.values():
+            out.append(f"    X_{ascii_name(x.name)} = njit(getattr(importlib.import_module({x.module!r}), {x.name!r}))")
+    out.append("")
+    out.append(params_fn)
+    out.append("")
+    out.append("")
+    out.append(KERNEL_DECORATOR)
+    out.append("def _seed(seed):")
+    out.append("    np.random.seed(seed)")
+    seen: dict[str, str] = {}
+    for k in gen.kernels:
+        body = k.source().split("\n", 2)[2]  # without the decorator and def line
+        key = ", ".join(k.args.items) + "\n" + body.split('"""', 2)[-1]
+        out.append("")
+        out.append("")
+        if key in seen:
+            out.append(f"{k.name} = {seen[key]}  # the same kernel")
+            continue
+        seen[key] = k.name
+        out.append(k.source())
+    out.append("")
+    out.append("")
+    out.append("class Simulation(drv.SimulationBase):")
+    out.append(f'    """{name}: the scene, its init block and one step of its timeloop."""')
+    out.append("")
+    out.append(f"    name = NAME")
+    out.append(f"    state = {dict(gen.state_props)!r}")
+    out.append(f"    dcpse_sets = {sorted(gen.dcpse_sets)!r}")
+    out.append(f"    buffers = {{{', '.join(f'{k!r}: {v!r}' for k, v in gen.buffers.items())}}}")
+    out.append("")
+    out.append("    def make_params(self, overrides):")
+    out.append("        return make_params(overrides)")
+    out.append("")
+    out.append("    def default_steps(self):")
+    out.append(f"        {_bind_params(gen, 'self.P')}")
+    out.append(f"        return {steps_default}")
+    out.append("")
+    out.append("    def time_step(self):")
+    out.append(f"        {_bind_params(gen, 'self.P')}")
+    out.append(f"        return {dt_code}")
+    out.append("")
+    if gen.externs:
+        out.append("    def load_externs(self):")
+        out.append("        _load_externs()")
+        out.append("")
+    out.append("    def seed(self, seed):")
+    out.append("        _seed(seed)")
+    out.append("")
+    out.append(build)
+    out.append("")
+    out.append(init)
+    out.append("")
+    out.append(step)
+    out.append("")
+    out.append(observe)
+    out.append("")
+    out.append("    def prime(self):")
+    out.append('        """What the first step needs before step 0 is observed (verlet forces)."""')
+    out.append("        " + _bind_params(gen, "self.P"))
+    out.extend(gen.prime_lines.lines or ["        pass"])
+    out.append("")
+    out.append("")
+    out.append('if __name__ == "__main__":')
+    out.append("    drv.main(Simulation)")
+    out.append("")
+    return "\n".join(out)
+
+
+def _bind_params(gen: ModuleGen, src: str, indent: str = "        ") -> str:
+    lines = [f"S = self.scene.sets if self.scene is not None else {{}}"]
+    for p in gen.params:
+        comps = gen.param_comps[p.name]
+        if len(comps) > 1:
+            lines.append(f"{', '.join(comps)} = {src}[{p.name!r}]")
+        else:
+            lines.append(f"{comps[0]} = {src}[{p.name!r}]")
+    lines.append("P_dt_step = self.dt")
+    return ("\n" + indent).join(lines)
+
+
+def _make_params(gen: ModuleGen) -> str:
+    L = Lines(1)
+    em = DriverEmitter(gen, L, "params")
+    for p in gen.params:
+        comps = gen.param_comps[p.name]
+        gen.comment(L, p)
+        if p.value is None:
+            L.add(f"if {p.name!r} not in o:")
+            L.add(f"    raise drv.SceneSetupError('param {p.name} has no value: give it with --param {p.name}=VALUE')")
+            if len(comps) > 1:
+                L.add(f"{', '.join(comps)} = o[{p.name!r}]")
+            else:
+                L.add(f"{comps[0]} = float(o[{p.name!r}])")
+        else:
+            v = em.expr(p.value)
+            if p.type is not None and p.type.unit is not None and _unscaled_literal(p.value):
+                # a bare number is in the declared unit: `param R: [mm] = 60` is 0.06 m
+                f = _unit_factor(gen, p.type.unit)
+                if f != 1.0:
+                    v = V([f"({c} * {f!r})" for c in v.comps], v.vector)
+            if len(comps) > 1:
+                v = em.vec_of(v)
+                L.add(f"{', '.join(comps)} = tuple(float(x) for x in o.get({p.name!r}, ({', '.join(v.comps)},)))")
+            else:
+                L.add(f"{comps[0]} = float(o.get({p.name!r}, {v.s}))")
+        L.add(f"P[{p.name!r}] = " + (f"({', '.join(comps)})" if len(comps) > 1 else comps[0]))
+    head = ["def make_params(overrides=None):",
+            '    """Every param in SI; ``overrides`` maps names to SI values."""',
+            "    o = dict(overrides or {})",
+            "    P = {}"]
+    return "\n".join(head + L.lines + ["    return P"])
+
+
+def _build_scene(gen: ModuleGen) -> str:
+    L = Lines(2)
+    em = DriverEmitter(gen, L, "setup")
+    d = gen.domain
+    lo, hi = [], []
+    factor = d.ann.get("si_factor") or _unit_factor(gen, d.unit)
+    for ax in d.axes:
+        lo.append(f"{em.expr(ax.lo).s} * {factor!r}")
+        hi.append(f"{em.expr(ax.hi).s} * {factor!r}")
+    bcs = gen._boundaries()
+    L.add(f"domain = rt.Domain([{', '.join(lo)}], [{', '.join(hi)}], {bcs!r})")
+    L.add(f"scene = self.new_scene(domain, sort_by_cell={not _rk4_moves_pos(gen)!r})")
+    first_id = "0"
+    for s in gen.sets.values():
+        gen.comment(L, s)
+        pts = []
+        grid_shape = None
+        for lay in s.layouts:
+            if lay.kind == "grid":
+                counts = [f"int(round({em.expr(a).s}))" for a in lay.args]
+                L.add(f"pts_{ascii_name(s.name)}, spacing_{ascii_name(s.name)} = rt.grid(domain.lo, domain.hi, [{', '.join(counts)}])")
+                pts.append(f"pts_{ascii_name(s.name)}")
+                grid_shape = f"tuple([{', '.join(counts)}])"
+            elif lay.kind == "lattice":
+                a = em.expr(lay.args[0]).s
+                pts.append(f"rt.lattice(domain.lo, domain.hi, {lay.lattice!r}, {a})")
+            elif lay.kind == "box":
+                r = lay.region
+                f = _unit_factor(gen, r.unit) if r is not None else 1.0
+                rlo = [f"{em.expr(ax.lo).s} * {f!r}" for ax in r.axes]
+                rhi = [f"{em.expr(ax.hi).s} * {f!r}" for ax in r.axes]
+                sp = em.expr(lay.args[0]).s
+                pts.append(f"rt.box([{', '.join(rlo)}], [{', '.join(rhi)}], {sp})")
+        pos = pts[0] if len(pts) == 1 else f"np.vstack([{', '.join(pts)}])"
+        props = []
+        for p in s.props:
+            if p.name not in gen.allocated(s.name):
+                continue
+            kind = p.type.kind if p.type and p.type.kind else "scalar"
+            dtype = "float32" if (p.type and p.type.precision == "single") else "float64"
+            props.append(f"{p.name!r}: rt.PropSpec({kind!r}, {dtype!r})")
+        extra = ""
+        if grid_shape and len(s.layouts) == 1:
+            extra = f", grid_shape={grid_shape}, grid_spacing=spacing_{ascii_name(s.name)}"
+        L.add(f"ps = rt.ParticleSet({s.name!r}, {gen.dim}, {{{', '.join(props)}}}, {pos}, "
+              f"immobile={s.immobile!r}, ghosted={gen.ghosted(s.name)!r}, first_id={first_id}{extra})")
+        L.add("scene.add_set(ps)")
+        first_id = "ps.next_id"
+    for nl in gen.nlists.values():
+        if nl.name not in gen.sources_of and not _nlist_used(gen, nl):
+            continue
+        cut = em.expr(nl.cutoff).s
+        skin = em.expr(nl.skin).s if nl.skin is not None else "0.0"
+        sources = sorted(gen.sources_of.get(nl.name, set())) or None
+        L.add(f"scene.neighbour_list({nl.name!r}, {list(nl.sets)!r}, {cut}, {skin}, half=False, "
+              f"sources={sources!r})")
+        L.add(f"self.cut2[{nl.name!r}] = ({cut}) ** 2")
+    for c in gen.contacts_decl.values():
+        if c.nlist not in gen.sources_of:
+            continue
+        init = "0.0"
+        if c.init is not None:
+            v = em.expr(c.init)
+            init = f"({', '.join(v.comps)},)" if v.vector else v.s
+        dtype = "float32" if (c.type and c.type.precision == "single") else "float64"
+        L.add(f"scene.contact({c.name!r}, {c.nlist!r}, components={gen.contact_components[c.name]}, "
+              f"init={init}, dtype={dtype!r})")
+    for sname in sorted(gen.dcpse_sets):
+        L.add(f"self.add_dcpse_list(scene, {sname!r})")
+    L.add("return scene")
+    head = ["    def build_scene(self):",
+            '        """Domain, particle sets (only the properties the scene reads), lists."""',
+            "        " + _bind_params(gen, "self.P")]
+    return "\n".join(head + L.lines)
+
+
+def _unscaled_literal(e: ir.Expr) -> bool:
+    from ..scene import _unscaled_literal as f
+
+    return f(e)
+
+
+def _nlist_used(gen: ModuleGen, nl: ir.Neighbours) -> bool:
+    return False
+
+
+def _rk4_moves_pos(gen: ModuleGen) -> bool:
+    for n in gen.program.walk():
+        if isinstance(n, ir.Integrate) and n.method == "rk4":
+            if any(isinstance(e, ir.Equation) and e.target == "pos" for e in n.body):
+                return True
+    return False
+
+
+def _unit_factor(gen: ModuleGen, unit: ir.Unit | None) -> float:
+    if unit is None:
+        return 1.0
+    f = unit.ann.get("si_factor")
+    if f is not None:
+        return float(f)
+    from ..scene import unit_factor
+
+    return float(unit_factor(unit))
+
+
+def _scaled(gen: ModuleGen, em: ExprEmitter, e: ir.Expr, t: ir.TypeSpec | None) -> V:
+    """An initial value: a bare number is in the declared unit."""
+    v = em.expr(e)
+    if t is not None and t.unit is not None and _unscaled_literal(e):
+        f = _unit_factor(gen, t.unit)
+        if f != 1.0:
+            v = V([f"({c} * {f!r})" for c in v.comps], v.vector)
+    return v
+
+
+def _init_method(gen: ModuleGen) -> str:
+    L = Lines(2)
+    em = DriverEmitter(gen, L, "init")
+    # initial values of properties
+    for s in gen.sets.values():
+        consts, per_particle = [], []
+        for p in s.props:
+            if p.init is None or p.name not in gen.allocated(s.name):
+                continue
+            (consts if gen._params_only(p.init) else per_particle).append(p)
+        for p in consts:
+            v = _scaled(gen, em, p.init, p.type)
+            val = f"({', '.join(v.comps)},)" if v.vector else v.s
+            L.add(f"S[{s.name!r}].arrays[{p.name!r}][: S[{s.name!r}].n_local] = {val}")
+        if per_particle:
+            k, kem = gen.new_kernel(f"initial_{s.name}", f"initial values of {s.name}")
+            n = k.args.add(f"n_{ascii_name(s.name)}", f"S[{s.name!r}].n_local")
+            kem.bare = Binding(s.name, "i")
+            k.body.add(f"for i in range({n}):")
+            with k.body.indent():
+                for p in per_particle:
+                    gen.comment(k.body, p)
+                    v = _scaled(gen, kem, p.init, p.type)
+                    tgt = kem.prop(kem.bare, p.name, p)
+                    if tgt.vector:
+                        v = kem.vec_of(v)
+                    for tc, c in zip(tgt.comps, v.comps):
+                        k.body.add(f"{tc} = {c}")
+            L.add(k.call())
+    for blk in gen.program.of(ir.Init):
+        em.stmts(blk.body)
+    head = ["    def init(self):",
+            '        """Initial values, then the program\'s init block."""',
+            "        " + _bind_params(gen, "self.P")]
+    return "\n".join(head + (L.lines or ["        pass"]))
+
+
+def _step_method(gen: ModuleGen) -> str:
+    L = Lines(2)
+    em = DriverEmitter(gen, L, "step")
+    for tl in gen.program.of(ir.Timeloop):
+        em.stmts(tl.body)
+    head = ["    def advance(self):",
+            '        """One step of the timeloop (without its `every` blocks)."""',
+            "        " + _bind_params(gen, "self.P")]
+    return "\n".join(head + (L.lines or ["        pass"]))
+
+
+def _observe_method(gen: ModuleGen) -> str:
+    L = Lines(2)
+    for e in gen.every_blocks:
+        em = DriverEmitter(gen, L, "every")
+        iv = _every_interval(gen, e)
+        gen.comment(L, e)
+        L.add(f"if self.step % {iv} == 0:")
+        with L.indent():
+            em.lines = L
+            em.stmts(e.body)
+            L.add("pass")
+    head = ["    def observe(self):",
+            '        """The `every` blocks, after each step and at step 0."""',
+            "        " + _bind_params(gen, "self.P")]
+    return "\n".join(head + (L.lines or ["        pass"]))

@@ -1,0 +1,310 @@
+"""The search: Herbie's loop over a table of candidates.
+
+1. Sample training and test points (uniform over bit patterns, filtered by the
+   precondition) and compute their true values once with the oracle: every candidate is
+   equivalent to the original, so it shares these true values.
+2. Repeat a few times: take the best candidates not yet expanded; localize their error;
+   at the worst sites apply every rule (two rounds, the second from the most promising
+   results of the first), put the rational skeleton in normal form, and add Taylor series
+   around 0 and +-inf; simplify everything; keep the candidates that are best somewhere.
+3. Regimes: branch on an input where different candidates win on different intervals.
+4. Report on the test points (never used for choosing): bits before and after, the
+   static cost, and the Pareto front of (error, cost).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import regimes as regimes_mod
+from .cost import static_cost
+from .errors import bits
+from .expr import at, free_vars, replace_at, size, subterms, to_source
+from .localize import local_errors
+from .rules import apply_at_root, by_root, load_rules
+from .sampling import ranges_from_pre, sample
+from .series import rational_forms, series_forms
+from .simplify import Simplifier
+
+
+@dataclass
+class Alt:
+    expr: tuple
+    bits: float  # mean over the test points
+    cost: float
+    max_bits: float = 0.0
+    ns: float | None = None
+
+
+@dataclass
+class Result:
+    original: tuple
+    best: tuple
+    bits_before: float
+    bits_after: float
+    cost_before: float
+    cost_after: float
+    front: list[Alt]
+    ranges: dict
+    pre: tuple | None
+    n_train: int
+    n_test: int
+    dropped: int
+    seconds: float
+    max_bits_before: float = 0.0
+    max_bits_after: float = 0.0
+    ns_before: float | None = None
+    ns_after: float | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        from .sampling import describe_ranges
+
+        d = {
+            "expr": to_source(self.original),
+            "rewritten": to_source(self.best),
+            "bits_before": round(self.bits_before, 3),
+            "bits_after": round(self.bits_after, 3),
+            "cost_before": self.cost_before,
+            "cost_after": self.cost_after,
+            "front": [{"expr": to_source(a.expr), "bits": round(a.bits, 3), "cost": a.cost}
+                      | ({"ns": round(a.ns, 2)} if a.ns is not None else {})
+                      for a in self.front],
+            "max_bits_before": round(self.max_bits_before, 3),
+            "max_bits_after": round(self.max_bits_after, 3),
+            "optimized_for": describe_ranges(self.ranges)
+            + (f" where {to_source(self.pre)}" if self.pre is not None else ""),
+            "samples": {"train": self.n_train, "test": self.n_test,
+                        "dropped_invalid": self.dropped},
+            "seconds": round(self.seconds, 3),
+        }
+        if self.ns_before is not None:
+            d["ns_before"] = round(self.ns_before, 2)
+            d["ns_after"] = round(self.ns_after, 2)
+        if self.notes:
+            d["notes"] = self.notes
+        return d
+
+
+class Search:
+    def __init__(self, expr, pre=None, *, seed=0, n_train=256, n_test=1024, iterations=4,
+                 time_budget=8.0, rules=None, sites=4, train=None, test=None):
+        self.t0 = time.perf_counter()
+        self.original = expr
+        self.pre = pre
+        self.names = free_vars(expr)
+        self.ranges = ranges_from_pre(pre, self.names)
+        self.rules = rules if rules is not None else load_rules()
+        self.index = by_root(self.rules)
+        self.simplify = Simplifier(self.rules)
+        self.iterations, self.time_budget, self.n_sites = iterations, time_budget, sites
+        self.train = train if train is not None else sample(expr, pre, n_train, seed)
+        self.test = test if test is not None else sample(expr, pre, n_test, seed + 1)
+        self.table: dict[tuple, np.ndarray] = {}
+        self.seen: set = set()
+        self.expanded: set = set()
+        self.max_size = 4 * size(expr) + 30
+        self.sympy_seconds = 0.0
+
+    # -------------------------------------------------------------- table
+
+    def errs(self, e) -> np.ndarray:
+        return bits(self.train.values(e), self.train.truth)
+
+    def add(self, e) -> np.ndarray | None:
+        if e in self.seen or size(e) > self.max_size:
+            return self.table.get(e)
+        self.seen.add(e)
+        if not set(free_vars(e)) <= set(self.names):
+            return None
+        err = self.errs(e)
+        self.table[e] = err
+        return err
+
+    def add_simplified(self, e):
+        self.add(e)
+        s = self.simplify(e)
+        if s != e:
+            self.add(s)
+
+    def mean(self, e) -> float:
+        return float(self.table[e].mean())
+
+    def ranked(self):
+        return sorted(self.table, key=lambda e: (self.mean(e), static_cost(e)))
+
+    def prune(self, keep_top=12, keep_more=18):
+        ranked = self.ranked()
+        keep = ranked[:keep_top]
+        if len(self.table) > keep_top:
+            best_pt = np.min(np.stack([self.table[e] for e in keep]), axis=0)
+            for e in ranked[keep_top:]:
+                if len(keep) >= keep_top + keep_more:
+                    break
+                if np.any(self.table[e] < best_pt - 0.5):
+                    keep.append(e)
+                    best_pt = np.minimum(best_pt, self.table[e])
+        if self.original not in keep:
+            keep.append(self.original)
+        self.table = {e: self.table[e] for e in keep}
+
+    def out_of_time(self) -> bool:
+        return time.perf_counter() - self.t0 > self.time_budget
+
+    # -------------------------------------------------------------- moves
+
+    def rewrites(self, sub) -> list:
+        out = []
+        for path, t in subterms(sub):
+            if t[0] in ("num", "var", "const"):
+                continue
+            for _name, r in apply_at_root(t, self.index):
+                out.append(replace_at(sub, path, r))
+        return out
+
+    def expand_site(self, cand, path):
+        sub = at(cand, path)
+        first = self.rewrites(sub)
+        scored = []
+        for s in first:
+            full = replace_at(cand, path, s)
+            self.add_simplified(full)
+            simp = self.simplify(full)
+            err = self.table.get(simp, self.table.get(full))
+            scored.append((float(err.mean()) if err is not None else 99.0, size(s), s))
+        scored.sort(key=lambda t: (t[0], t[1]))
+        for _, _, s in scored[:8]:
+            if self.out_of_time():
+                return
+            for s2 in self.rewrites(s):
+                self.add_simplified(replace_at(cand, path, s2))
+
+    def series_at(self, cand, path, seconds=0.6):
+        sub = at(cand, path)
+        if self.sympy_seconds > self.time_budget * 0.5:
+            return
+        t = time.perf_counter()
+        for v in free_vars(sub):
+            for where in ("0", "inf", "-inf"):
+                for s in series_forms(sub, v, where, seconds=seconds):
+                    self.add_simplified(replace_at(cand, path, s))
+        self.sympy_seconds += time.perf_counter() - t
+
+    def normal_forms(self, cand):
+        if self.sympy_seconds > self.time_budget * 0.35:
+            return
+        t = time.perf_counter()
+        for f in rational_forms(cand):
+            self.add_simplified(f)
+        self.sympy_seconds += time.perf_counter() - t
+
+    # -------------------------------------------------------------- driver
+
+    def run(self) -> Result:
+        notes = []
+        if len(self.train) == 0:
+            notes.append("no valid sample points: the expression is undefined on the range")
+            return self._result(self.original, [], notes)
+        if len(self.train) < 32:
+            notes.append(f"only {len(self.train)} valid training points")
+        self.add(self.original)
+        self.add_simplified(self.original)
+        self.normal_forms(self.original)
+        self.series_at(self.original, (), seconds=2.0)
+        first = [self.original, self.simplify(self.original)]
+        for it in range(self.iterations):
+            todo = [e for e in self.ranked() if e not in self.expanded][:2]
+            if it == 0:  # the input itself first: series forms must not crowd it out
+                todo = list(dict.fromkeys(first + todo))[:3]
+            if not todo or self.out_of_time():
+                break
+            for cand in todo:
+                self.expanded.add(cand)
+                if self.mean(cand) == 0.0:
+                    continue
+                locs = local_errors(cand, self.train)
+                sites = [p for p, err in locs[: self.n_sites] if err > 0.0] or [()]
+                if () not in sites:
+                    sites.append(())
+                for path in sites:
+                    if self.out_of_time():
+                        break
+                    self.expand_site(cand, path)
+                if locs and locs[0][0] != ():
+                    self.series_at(cand, locs[0][0])
+                self.normal_forms(cand)
+            self.prune()
+        self.prune()
+        branched = None
+        cands = self.ranked()
+        if len(cands) > 1 and self.mean(cands[0]) > 0.05:
+            errs = np.stack([self.table[e] for e in cands])
+            try:
+                branched = regimes_mod.infer(cands, errs, self.train, self.original)
+            except Exception as exc:  # a failed regime inference leaves the candidates
+                notes.append(f"regime inference failed: {exc}")
+            if branched is not None:
+                self.add(branched)
+        return self._result(None, notes, branched)
+
+    def _test_alt(self, e) -> Alt:
+        err = bits(self.test.values(e), self.test.truth) if len(self.test) else np.zeros(1)
+        return Alt(e, float(err.mean()), static_cost(e), float(err.max()))
+
+    def _result(self, forced, notes, branched=None) -> Result:
+        orig = self._test_alt(self.original)
+        if forced is not None or not self.table:
+            best, alts = orig, [orig]
+        else:
+            pool = self.ranked()[:15]
+            if branched is not None and branched not in pool:
+                pool.append(branched)
+            alts = [self._test_alt(e) for e in pool]
+            if all(a.expr != self.original for a in alts):
+                alts.append(orig)
+            best = min(alts, key=lambda a: (round(a.bits, 6), a.cost))
+            if best.bits > orig.bits:
+                best = orig
+        front = pareto(alts)
+        return Result(self.original, best.expr, orig.bits, best.bits, orig.cost, best.cost,
+                      front, self.ranges, self.pre, len(self.train), len(self.test),
+                      self.train.dropped_invalid + self.test.dropped_invalid,
+                      time.perf_counter() - self.t0, orig.max_bits, best.max_bits,
+                      notes=notes)
+
+
+def pareto(alts: list[Alt], key_cost=lambda a: a.cost) -> list[Alt]:
+    """The non-dominated alternatives, cheapest first (each more accurate than the last)."""
+    out = []
+    for a in sorted(alts, key=lambda a: (key_cost(a), a.bits)):
+        if not out or a.bits < out[-1].bits - 1e-9:
+            out.append(a)
+    return out
+
+
+def improve(expr, pre=None, **kw) -> Result:
+    """Rewrite ``expr`` to lose fewer bits over the inputs allowed by ``pre``."""
+    return Search(expr, pre, **kw).run()
+
+
+def measure_front(result: Result, columns: dict | None = None) -> Result:
+    """Add numba-measured ns per evaluation to the front and re-take the front on it."""
+    from .cost import measured_ns
+    from .sampling import sample as _sample
+
+    if columns is None:
+        columns = _sample(result.original, result.pre, 256, 7).columns
+    if not columns or not len(next(iter(columns.values()), [])):
+        return result
+    for a in result.front:
+        a.ns = measured_ns(a.expr, columns)
+    byexpr = {a.expr: a for a in result.front}
+    result.ns_before = byexpr[result.original].ns if result.original in byexpr else \
+        measured_ns(result.original, columns)
+    result.ns_after = byexpr[result.best].ns if result.best in byexpr else \
+        measured_ns(result.best, columns)
+    result.front = pareto(result.front, key_cost=lambda a: a.ns)
+    return result

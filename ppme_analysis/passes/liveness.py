@@ -1,0 +1,1077 @@
+"""Pass "liveness": model only what a scene requires (the L family).
+
+What it finds:
+
+* declarations nobody uses: properties (L001), params (L002), neighbour lists (L003),
+  contact state (L004), locals (L005), extern functions (L008);
+* values written but never used (L006): a property or contact whose value reaches no
+  output, no ``print``, no condition and not the particles' motion, directly or through
+  other values (``p.epot += ...`` and nothing reads ``epot``);
+* a property (or contact) without ``= init`` read before anything wrote it (L007).
+
+What it records (``ctx.facts["liveness"]``, a :class:`LivenessFacts`), for the code
+generator and ``ppme-lint --explain-scene``:
+
+* per particle set (:class:`SetLiveness`): ``allocated`` (the properties the scene needs:
+  ``pos`` always, ``id`` when read, every other property whose value is used), ``ghosted``
+  (read across neighbours: ``q.v`` inside ``foreach q in neighbours(p, nb)`` ghosts ``v`` of
+  every set of ``nb``; an operand of ∇²/∇/∇·/∂ is ghosted too; ``pos`` of every set of a
+  used neighbour list, since the neighbour search needs it), ``dropped`` (declared, not
+  allocated), ``written`` and ``read``;
+* neighbour lists and contacts used; ``dead``: statements whose every effect is unused (the
+  code generator skips them; they carry ``ann["dead"] = True``).
+
+The scene model at the top of this module (:func:`scene_model`) resolves every name of the
+program to a symbol once; the operators pass uses it too. It does its own scoping (it does
+not need resolve's ``ann["symbol"]``) and skips what it cannot resolve, so a program with
+name errors gives the name error, not a cascade here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .. import ir
+from ..diagnostics import ERROR, WARNING, Fix, Rule, TextEdit
+from ..ir import Span
+from . import Context, Pass
+
+# --------------------------------------------------------------------------- scene model
+#
+# Symbols are tuples:
+#   ("param", name)        ("prop", set, prop)      ("local", uid)      ("contact", name)
+#   ("pvar", uid)          a particle variable (loop, reduction or an integrator's current
+#                          particle); read whenever a property is read through it
+#   ("builtin", name)      time, step
+
+BUILTIN_NAMES = ("time", "step")
+BUILTIN_PROPS = ("pos", "id")
+
+
+# ir.Node.children() looks the dataclass fields up at every call; the passes here visit
+# each expression node a few times, so they use this per-type table instead.
+_EXPR_KIDS = {
+    ir.Num: lambda n: (),
+    ir.Name: lambda n: (),
+    ir.Attr: lambda n: (n.value,),
+    ir.Unary: lambda n: (n.operand,),
+    ir.BinOp: lambda n: (n.left, n.right),
+    ir.Call: lambda n: n.args,
+    ir.Diff: lambda n: (n.operand,),
+    ir.Reduction: lambda n: (n.expr,) if n.expr is not None else (),
+    ir.IfExp: lambda n: (n.cond, n.then, n.orelse),
+}
+
+
+def expr_children(n: ir.Node) -> tuple:
+    """The sub-expressions of an expression node, in source order."""
+    f = _EXPR_KIDS.get(type(n))
+    if f is not None:
+        return f(n)
+    return tuple(c for c in n.children() if isinstance(c, ir.Expr))
+
+
+def stmt_blocks(prog: ir.Program):
+    """Every statement block (a tuple of statements) of the program, outermost first."""
+    stack = [d.body for d in reversed(prog.decls) if isinstance(d, (ir.Init, ir.Timeloop))]
+    while stack:
+        blk = stack.pop()
+        yield blk
+        for s in reversed(blk):
+            if isinstance(s, (ir.If, ir.Foreach, ir.Every, ir.Integrate)):
+                if isinstance(s, ir.If) and s.orelse:
+                    stack.append(s.orelse)
+                stack.append(s.body)
+
+
+def expr_walk(e: ir.Node):
+    """Pre-order over an expression, without recursion."""
+    stack = [e]
+    while stack:
+        n = stack.pop()
+        yield n
+        f = _EXPR_KIDS.get(type(n))
+        kids = f(n) if f is not None else expr_children(n)
+        if kids:
+            stack.extend(reversed(kids))
+
+
+@dataclass
+class Binding:
+    """A name bound by the program: a local (``let``) or a particle variable."""
+
+    uid: int
+    kind: str  # local | particle | neighbour | reduction | current
+    name: str
+    node: ir.Node
+    level: int  # index of the loop frame it is bound in (-1: outside every loop)
+    sets: tuple[str, ...] = ()  # particle variables: the sets it ranges over
+    nlist: str | None = None  # neighbour variables: their list
+    outer: int | None = None  # neighbour variables: uid of the particle they are around
+
+
+class _Env:
+    """A lexical scope frame; ``bare`` = (set, uid) inside an integrator block,
+    ``nlist`` = (list, uid of q) inside a neighbour loop (for contact names)."""
+
+    __slots__ = ("names", "parent", "bare", "nlist")
+
+    def __init__(self, parent=None, bare=None, nlist=None):
+        self.names: dict[str, tuple] = {}
+        self.parent = parent
+        self.bare = bare
+        self.nlist = nlist
+
+
+@dataclass
+class SceneModel:
+    program: ir.Program
+    params: dict[str, ir.Param] = field(default_factory=dict)
+    sets: dict[str, ir.ParticleSet] = field(default_factory=dict)
+    # per set: property name -> its declaration (None for the built-ins pos and id)
+    props: dict[str, dict[str, ir.Property | None]] = field(default_factory=dict)
+    nlists: dict[str, ir.Neighbours] = field(default_factory=dict)
+    contacts: dict[str, ir.Contact] = field(default_factory=dict)
+    externs: dict[str, ir.Extern] = field(default_factory=dict)
+    bindings: list[Binding] = field(default_factory=list)
+    # id(Name or Attr node) -> the symbols reading that node reads
+    sym: dict[int, frozenset] = field(default_factory=dict)
+    # id(Name node) that is only the particle of a property access (p in p.v): not a read
+    pvar_base: set = field(default_factory=set)
+    # id(Let / Foreach / Reduction / Integrate) -> uid of the binding it introduces
+    uid_of: dict[int, int] = field(default_factory=dict)
+    # id(Foreach / Integrate) -> every symbol written anywhere inside it
+    frame_writes: dict[int, set] = field(default_factory=dict)
+    # id(Assign / Let / Equation) -> the symbols it writes
+    writes: dict[int, frozenset] = field(default_factory=dict)
+    # id(Foreach) -> the neighbour list it iterates (None when unknown)
+    loop_nlist: dict[int, str | None] = field(default_factory=dict)
+    # id(Call node) of extern calls
+    extern_calls: list = field(default_factory=list)
+    # id(Name node) that names nothing this model knows (resolve reports it)
+    unresolved: set = field(default_factory=set)
+
+    def binding(self, sym: tuple) -> Binding | None:
+        if sym[0] in ("pvar", "local"):
+            return self.bindings[sym[1]]
+        return None
+
+    def reads_of(self, node: ir.Node) -> frozenset:
+        """Every symbol an expression reads (its Names and property accesses)."""
+        out: set = set()
+        for n in expr_walk(node):
+            s = self.sym.get(id(n))
+            if s:
+                out |= s
+        return frozenset(out)
+
+
+def scene_model(ctx: Context) -> SceneModel | None:
+    """The scene model of ``ctx.program``, built once and kept in ``program.ann``."""
+    prog = ctx.program
+    if prog is None:
+        return None
+    model = prog.ann.get("scene_model")
+    if model is None or model.program is not prog:
+        model = _ModelBuilder(prog).build()
+        prog.ann["scene_model"] = model
+    return model
+
+
+class _ModelBuilder:
+    def __init__(self, prog: ir.Program):
+        self.m = SceneModel(prog)
+        self.frames: list[ir.Node] = []  # enclosing loop frames (Foreach, Integrate)
+
+    # ---- declarations
+    def build(self) -> SceneModel:
+        m = self.m
+        prog = m.program
+        for d in prog.decls:
+            if isinstance(d, ir.Param):
+                m.params.setdefault(d.name, d)
+            elif isinstance(d, ir.ParticleSet):
+                if d.name in m.sets:
+                    continue
+                m.sets[d.name] = d
+                props: dict[str, ir.Property | None] = {"pos": None, "id": None}
+                for p in d.props:
+                    props.setdefault(p.name, p)
+                m.props[d.name] = props
+            elif isinstance(d, ir.Neighbours):
+                m.nlists.setdefault(d.name, d)
+            elif isinstance(d, ir.Contact):
+                m.contacts.setdefault(d.name, d)
+            elif isinstance(d, ir.Extern):
+                m.externs.setdefault(d.name, d)
+        top = _Env()
+        for d in prog.decls:
+            self._decl(d, top)
+        return m
+
+    def _decl(self, d: ir.Decl, env: _Env) -> None:
+        if isinstance(d, (ir.Init, ir.Timeloop)):
+            if isinstance(d, ir.Timeloop):
+                for e in (d.dt, d.steps, d.until):
+                    self._expr(e, env)
+            self._block(d.body, _Env(env))
+            return
+        # declarations hold expressions of params only (values, bounds, cut-offs, inits)
+        for n in d.walk():
+            if isinstance(n, ir.Expr) and not isinstance(n, (ir.Num,)):
+                if isinstance(n, ir.Name):
+                    self._resolve_name(n, env)
+
+    # ---- statements
+    def _block(self, stmts, env: _Env) -> None:
+        for s in stmts:
+            self._stmt(s, env)
+
+    def _new_binding(self, kind, name, node, **kw) -> Binding:
+        b = Binding(len(self.m.bindings), kind, name, node, len(self.frames) - 1, **kw)
+        self.m.bindings.append(b)
+        self.m.uid_of[id(node)] = b.uid
+        return b
+
+    def _record_write(self, stmt: ir.Node, syms: frozenset) -> None:
+        self.m.writes[id(stmt)] = syms
+        for f in self.frames:
+            self.m.frame_writes[id(f)].update(syms)
+
+    def _stmt(self, s: ir.Stmt, env: _Env) -> None:
+        m = self.m
+        if isinstance(s, ir.Let):
+            self._expr(s.value, env)
+            b = self._new_binding("local", s.name, s)
+            env.names[s.name] = ("local", b.uid)
+            self._record_write(s, frozenset({("local", b.uid)}))
+        elif isinstance(s, ir.Assign):
+            self._expr(s.value, env)
+            self._record_write(s, self._target(s.target, env))
+        elif isinstance(s, ir.If):
+            self._expr(s.cond, env)
+            self._block(s.body, _Env(env))
+            self._block(s.orelse, _Env(env))
+        elif isinstance(s, ir.Every):
+            self._expr(s.interval, env)
+            self._block(s.body, _Env(env))
+        elif isinstance(s, ir.Foreach):
+            self.frames.append(s)
+            m.frame_writes[id(s)] = set()
+            inner = _Env(env)
+            if s.neighbours_of is not None:
+                outer = env_lookup(env, s.neighbours_of, m)
+                outer_b = m.bindings[outer[1]] if outer and outer[0] == "pvar" else None
+                outer_sets = outer_b.sets if outer_b else ()
+                nl = s.nlist if s.nlist in m.nlists else self._default_nlist(outer_sets, s.nlist)
+                m.loop_nlist[id(s)] = nl
+                sets = tuple(x for x in m.nlists[nl].sets if x in m.sets) if nl else outer_sets
+                b = self._new_binding(
+                    "neighbour", s.var, s, sets=sets, nlist=nl,
+                    outer=outer_b.uid if outer_b else None,
+                )
+                inner.nlist = (nl, b.uid)
+            else:
+                sets = (s.set,) if s.set in m.sets else ()
+                b = self._new_binding("particle", s.var, s, sets=sets)
+            inner.names[s.var] = ("pvar", b.uid)
+            self._block(s.body, inner)
+            self.frames.pop()
+        elif isinstance(s, ir.Integrate):
+            self.frames.append(s)
+            m.frame_writes[id(s)] = set()
+            sets = (s.set,) if s.set in m.sets else ()
+            b = self._new_binding("current", s.set, s, sets=sets)
+            inner = _Env(env, bare=(s.set, b.uid) if sets else None)
+            for st in s.body:
+                if isinstance(st, ir.Equation):
+                    self._expr(st.rhs, inner)
+                    if sets and st.target in m.props[s.set]:
+                        self._record_write(st, frozenset({("prop", s.set, st.target)}))
+                    else:
+                        self._record_write(st, frozenset())
+                else:
+                    self._stmt(st, inner)
+            self.frames.pop()
+        elif isinstance(s, ir.Output):
+            for c in s.columns:
+                self._expr(c.value, env)
+        # Print names properties, not expressions: the liveness pass reads them itself.
+
+    def _default_nlist(self, outer_sets, named):
+        # neighbours(p) without a list: the list of p's set (the only one, or the one
+        # whose first set is p's set)
+        if named is not None:
+            return None  # an unknown list: resolve reports it
+        lists = list(self.m.nlists.values())
+        if len(lists) == 1:
+            return lists[0].name
+        first = [nl.name for nl in lists if nl.sets and nl.sets[0] in outer_sets]
+        if len(first) == 1:
+            return first[0]
+        return None
+
+    def _target(self, t: ir.Expr, env: _Env) -> frozenset:
+        if isinstance(t, ir.Name):
+            s = self._resolve_name(t, env)
+            # a write is not a read: the symbol stays on the node for the passes that
+            # want it, but reads_of() of the value never sees the target
+            return frozenset(x for x in s if x[0] != "pvar")
+        if isinstance(t, ir.Attr):
+            s = self._attr(t, env)
+            if s is not None:
+                return frozenset(x for x in s if x[0] != "pvar")
+            self._expr(t, env)
+        return frozenset()
+
+    # ---- expressions (iteratively: expressions may nest very deeply)
+    def _expr(self, e, env: _Env) -> None:
+        if e is None:
+            return
+        m = self.m
+        stack = [(e, env, 0)]  # node, scope, number of enclosing reductions
+        while stack:
+            n, en, rd = stack.pop()
+            if isinstance(n, ir.Name):
+                self._resolve_name(n, en)
+            elif isinstance(n, ir.Attr):
+                if self._attr(n, en) is None:
+                    stack.append((n.value, en, rd))
+            elif isinstance(n, ir.Reduction):
+                inner = _Env(en)
+                sets = (n.set,) if n.set in m.sets else ()
+                # a reduction is a loop: its variable is bound one frame inside the
+                # enclosing statement loops and reductions
+                level = len(self.frames) + rd
+                b = Binding(len(m.bindings), "reduction", n.var, n, level, sets=sets)
+                m.bindings.append(b)
+                m.uid_of[id(n)] = b.uid
+                inner.names[n.var] = ("pvar", b.uid)
+                if n.expr is not None:
+                    stack.append((n.expr, inner, rd + 1))
+            elif isinstance(n, ir.Call):
+                if n.func in m.externs:
+                    m.extern_calls.append(n)
+                if n.func == "removed":
+                    continue  # its argument is a set name
+                stack.extend((a, en, rd) for a in reversed(n.args))
+            else:
+                stack.extend((c, en, rd) for c in reversed(expr_children(n)))
+
+    def _attr(self, n: ir.Attr, env: _Env) -> frozenset | None:
+        """``p.U`` where p is a particle variable: the property symbols; else None."""
+        base = n.value
+        if not isinstance(base, ir.Name):
+            return None
+        s = env_lookup(env, base.id, self.m)
+        if s is None or s[0] != "pvar":
+            return None
+        b = self.m.bindings[s[1]]
+        syms = frozenset(
+            [("prop", st, n.attr) for st in b.sets if n.attr in self.m.props[st]] + [s]
+        )
+        self.m.sym[id(n)] = syms
+        self.m.pvar_base.add(id(base))
+        return syms
+
+    def _resolve_name(self, n: ir.Name, env: _Env) -> frozenset:
+        s = env_lookup(env, n.id, self.m)
+        if s is None:
+            self.m.unresolved.add(id(n))
+            return frozenset()
+        if s[0] == "bareprop":
+            syms = frozenset({("prop", s[1], n.id), ("pvar", s[2])})
+        elif s[0] == "contactvar":
+            syms = frozenset({("contact", n.id), ("pvar", s[1])})
+        else:
+            syms = frozenset({s})
+        self.m.sym[id(n)] = syms
+        return syms
+
+
+def env_lookup(env: _Env | None, name: str, m: SceneModel):
+    """Innermost first: locals and loop variables, an integrator's bare properties,
+    contact variables of the enclosing neighbour loop, then params and builtins."""
+    e = env
+    while e is not None:
+        s = e.names.get(name)
+        if s is not None:
+            return s
+        if e.bare is not None and name in m.props.get(e.bare[0], ()):
+            return ("bareprop", e.bare[0], e.bare[1])
+        if e.nlist is not None and name in m.contacts:
+            c = m.contacts[name]
+            if c.nlist == e.nlist[0] or e.nlist[0] is None:
+                return ("contactvar", e.nlist[1])
+        e = e.parent
+    if name in m.params:
+        return ("param", name)
+    if name in BUILTIN_NAMES:
+        return ("builtin", name)
+    return None
+
+
+# --------------------------------------------------------------------------- fixes
+
+
+def delete_lines_fix(source: str, node: ir.Node, title: str) -> tuple[Fix, ...]:
+    """A safe fix deleting ``node``'s lines, offered only when nothing else (but a comment)
+    shares them."""
+    sp = node.span
+    if not sp.line:
+        return ()
+    lines = source.split("\n")
+    if sp.end_line > len(lines):
+        return ()
+    first, last = lines[sp.line - 1], lines[sp.end_line - 1]
+    if first[: sp.col - 1].strip():
+        return ()
+    rest = last[sp.end_col - 1 :].strip()
+    if rest and not rest.startswith("#"):
+        return ()
+    if sp.end_line < len(lines):
+        span = Span(sp.line, 1, sp.end_line + 1, 1)
+    elif sp.line > 1:  # the last line: take the newline before it instead
+        span = Span(sp.line - 1, len(lines[sp.line - 2]) + 1, sp.end_line, len(last) + 1)
+    else:
+        span = Span(sp.line, 1, sp.end_line, len(last) + 1)
+    return (Fix(title, (TextEdit(span, ""),), safe=True),)
+
+
+# --------------------------------------------------------------------------- rules
+
+
+class UnusedProperty(Rule):
+    code = "L001"
+    name = "unused-property"
+    severity = WARNING
+    template = "property `{prop}` of `{set}` is {why}"
+    doc = """A property that the scene never uses costs memory for every particle (and ghost
+traffic). `ppme run` does not allocate it; remove it (the fix deletes the line, offered when
+nothing refers to the property at all).
+
+Bad:
+    particles c on grid(64, 64) in box:
+        U: scalar [1] = 1
+        W: scalar [1] = 0      # never read nor written
+
+Good:
+    particles c on grid(64, 64) in box:
+        U: scalar [1] = 1
+"""
+
+
+class UnusedParam(Rule):
+    code = "L002"
+    name = "unused-param"
+    severity = WARNING
+    template = "param `{param}` is never used"
+    doc = """A param that nothing reads (no expression, bound, cut-off or other param). The fix
+deletes its line.
+
+Bad:
+    param kn: [N/m] = 7.849
+    param kt: [N/m] = 2.243    # never used
+
+Good:
+    param kn: [N/m] = 7.849
+"""
+
+
+class UnusedNeighbourList(Rule):
+    code = "L003"
+    name = "unused-neighbour-list"
+    severity = WARNING
+    template = "neighbour list `{nlist}` is never iterated"
+    doc = """A neighbour list that no `foreach q in neighbours(p, nb)` loop uses would still be
+built and rebuilt every time particles move. The fix deletes it (offered when no contact
+is declared on it).
+
+Bad:
+    neighbours nb of atoms cutoff rc skin 0.3 σ     # no loop over it
+
+Good: delete the line, or loop over it.
+"""
+
+
+class UnusedContact(Rule):
+    code = "L004"
+    name = "unused-contact"
+    severity = WARNING
+    template = "contact state `{contact}` is never used"
+    doc = """Per-contact state that no neighbour loop reads or writes; it would still be
+created, carried across rebuilds and dropped for every touching pair. The fix deletes it.
+
+Bad:
+    contact ut: vector [m] = 0 on nb     # nothing reads ut
+
+Good: delete the line.
+"""
+
+
+class UnusedLocal(Rule):
+    code = "L005"
+    name = "unused-local"
+    severity = WARNING
+    template = "local `{local}` is assigned but never read"
+    doc = """A `let` whose value nothing reads. Locals whose name starts with `_` are exempt.
+The fix deletes the line when the value has no effect (no random(), gauss() or extern
+call) and the block keeps another statement.
+
+Bad:
+    foreach q in neighbours(p, nb):
+        let d = p.pos - q.pos
+        let r = norm(d)          # never read
+        p.f += d
+
+Good:
+    foreach q in neighbours(p, nb):
+        let d = p.pos - q.pos
+        p.f += d
+"""
+
+
+class WrittenNeverRead(Rule):
+    code = "L006"
+    name = "written-never-read"
+    severity = WARNING
+    template = "{what} is {why}"
+    doc = """A property or contact that the program writes but whose value never reaches an
+output, a `print`, a condition or the particles' motion, directly or through other values.
+Computing it is wasted work; `ppme run` skips the statements that only feed it.
+
+Bad:
+    foreach p in atoms:
+        p.epot = 0
+        foreach q in neighbours(p, nb):
+            p.epot += 4 ε (sr6² - sr6)      # epot is never printed or output
+
+Good: output it (`potential = sum(p.epot for p in atoms)`) or remove it.
+"""
+
+
+class ReadBeforeWrite(Rule):
+    code = "L007"
+    name = "read-before-write"
+    severity = WARNING
+    template = "{what} is read before anything writes it and has no initial value"
+    doc = """A property declared without `= value` (or a contact without one) that is read
+before any statement writes it for every particle: the first step uses an undefined value.
+
+Bad:
+    particles atoms on lattice(fcc, a) in box:
+        f: vector [1]
+    timeloop step dt for 100:
+        verlet atoms:
+            ∂v/∂t = f / m        # f is never set before
+
+Good:
+    particles atoms on lattice(fcc, a) in box:
+        f: vector [1] = 0
+"""
+
+
+class UnusedExtern(Rule):
+    code = "L008"
+    name = "unused-extern"
+    severity = WARNING
+    template = "extern function `{extern}` is never called"
+    doc = """An extern declaration no expression calls. The fix deletes it.
+
+Bad:
+    extern drag(v: vector [m/s]) -> vector [N] from "mylib.forces"    # never called
+
+Good: delete the line, or call it.
+"""
+
+
+# --------------------------------------------------------------------------- facts
+
+
+@dataclass
+class SetLiveness:
+    """What one particle set needs; names in declaration order (pos and id first)."""
+
+    allocated: tuple[str, ...] = ()
+    ghosted: tuple[str, ...] = ()
+    dropped: tuple[str, ...] = ()
+    written: tuple[str, ...] = ()
+    read: tuple[str, ...] = ()
+    # why each ghosted property is ghosted: "q.v at 40:28", "∇²U at 26:24", "neighbour search"
+    ghost_reasons: dict = field(default_factory=dict)
+    # properties written through a neighbour variable (q.F -= ...): ghosts send them back
+    ghost_written: tuple[str, ...] = ()
+
+
+@dataclass
+class LivenessFacts:
+    sets: dict[str, SetLiveness] = field(default_factory=dict)
+    nlists_used: tuple[str, ...] = ()
+    contacts_used: tuple[str, ...] = ()
+    params_used: tuple[str, ...] = ()
+    externs_used: tuple[str, ...] = ()
+    dead: list = field(default_factory=list)  # statements the code generator skips
+
+    def as_dict(self) -> dict:
+        return {
+            "sets": {
+                k: {
+                    "allocated": list(v.allocated),
+                    "ghosted": list(v.ghosted),
+                    "dropped": list(v.dropped),
+                    "written": list(v.written),
+                    "read": list(v.read),
+                }
+                for k, v in self.sets.items()
+            },
+            "nlists_used": list(self.nlists_used),
+            "contacts_used": list(self.contacts_used),
+        }
+
+
+# --------------------------------------------------------------------------- the pass
+
+_IMPURE = ("random", "gauss", "removed")
+
+
+def _pos(node: ir.Node) -> str:
+    return f"{node.span.line}:{node.span.col}"
+
+
+class LivenessPass(Pass):
+    name = "liveness"
+    requires = ("parse",)
+    provides = "facts['liveness']: allocated / ghosted / dropped per set; L001-L008"
+
+    def apply(self, ctx: Context) -> None:
+        model = scene_model(ctx)
+        if model is None:
+            return
+        # With a syntax or name error some uses are missing from the IR (a misspelt `kk`
+        # leaves `k` unused): the facts are still computed, but findings would cascade
+        # from the one mistake, so they are held back until it is fixed.
+        quiet = any(d.severity == ERROR and d.code[:1] in ("P", "N") for d in ctx.diagnostics)
+        try:
+            _Liveness(ctx, model, report=(lambda diag: None) if quiet else ctx.report).run()
+        except RecursionError:  # absurdly deep statement nesting: nothing to add
+            ctx.facts.setdefault("liveness", LivenessFacts())
+
+
+class _Liveness:
+    def __init__(self, ctx: Context, model: SceneModel, report=None):
+        self.ctx = ctx
+        self.m = model
+        self.report = report or ctx.report
+        self.deps: dict[tuple, set] = {}  # symbol -> the symbols its value is made from
+        self.roots: set = set()
+        self.read_any: set = set()  # value symbols read anywhere (not as their own update)
+        self.written: set = set()
+        self.across: dict[tuple, list] = {}  # ("prop", set, P) -> reasons (ghosting)
+        self.ghost_written: set = set()
+        self.write_stmts: list = []  # (stmt, target symbols)
+        self.first_read_unset: dict[tuple, ir.Node] = {}  # L007 findings
+        self.block_len: dict | None = None
+
+    # ---- reads of an expression, with the across-neighbour reads noted
+    def _reads(self, e) -> set:
+        if e is None:
+            return set()
+        out: set = set()
+        m = self.m
+        for n in expr_walk(e):
+            s = m.sym.get(id(n))
+            if s:
+                out |= s
+                if isinstance(n, ir.Attr):
+                    for x in s:
+                        if x[0] == "pvar" and m.bindings[x[1]].kind == "neighbour":
+                            for y in s:
+                                if y[0] == "prop":
+                                    self.across.setdefault(y, []).append(
+                                        f"{n.value.id}.{n.attr} at {_pos(n)}")
+            elif isinstance(n, ir.Diff):
+                self._diff_ghosts(n)
+        return {x for x in out if x[0] in ("prop", "local", "contact")}
+
+    def _diff_ghosts(self, d: ir.Diff) -> None:
+        # a differential operator reads its operand at the neighbours (DC-PSE / stencils)
+        m = self.m
+        label = {"lap": "∇²", "grad": "∇", "div": "∇·", "partial": "∂"}.get(d.op, d.op)
+        sets = set()
+        for n in expr_walk(d.operand):
+            s = m.sym.get(id(n))
+            if not s:
+                continue
+            for x in s:
+                if x[0] == "prop":
+                    self.across.setdefault(x, []).append(f"{label} at {_pos(d)}")
+                    sets.add(x[1])
+        for st in sets:  # DC-PSE needs the neighbours' positions, a regular grid does not
+            layouts = m.sets[st].layouts
+            if not (layouts and all(lay.kind == "grid" for lay in layouts)):
+                self.across.setdefault(("prop", st, "pos"), []).append(f"{label} at {_pos(d)}")
+
+    def run(self) -> None:
+        m, prog = self.m, self.m.program
+        for st in m.sets:
+            self.roots.add(("prop", st, "pos"))
+        # declarations: param uses only (handled through m.sym below)
+        self.init_done: set = set()  # ("prop", set, P) written for every particle so far
+        for d in prog.decls:
+            if isinstance(d, ir.Init):
+                self._block(d.body, frozenset(), {})
+        for d in prog.decls:
+            if isinstance(d, ir.Timeloop):
+                for e in (d.dt, d.steps, d.until):
+                    self.roots |= self._reads(e)
+                self._block(d.body, frozenset(), {})
+        live = self._live()
+        self._report(live)
+
+    # ---- execution-order walk: dependencies and definite writes
+    def _use(self, reads: set, node: ir.Node, through: dict) -> None:
+        """Reads at a point of execution: note those of values never set (L007)."""
+        for x in reads:
+            if x[0] == "prop":
+                if x in self.init_done or x in self.first_read_unset:
+                    continue
+                decl = self.m.props[x[1]].get(x[2])
+                if decl is None or decl.init is not None:
+                    continue
+                if through.get(x):
+                    continue
+                self.first_read_unset[x] = node
+            elif x[0] == "contact":
+                c = self.m.contacts[x[1]]
+                if c.init is None and x not in self.init_done and x not in self.first_read_unset:
+                    if not through.get(x):
+                        self.first_read_unset[x] = node
+        self.read_any |= reads
+
+    def _write(self, stmt, targets, value_reads: set, ctl: frozenset):
+        for t in targets:
+            dep = self.deps.setdefault(t, set())
+            dep |= value_reads
+            dep |= ctl
+        self.written |= set(targets)
+        self.write_stmts.append((stmt, targets))
+
+    def _block(self, stmts, ctl: frozenset, through: dict) -> set:
+        """Walk a block; ``through``: props written for the current particle of a loop
+        (readable through that particle only). Returns the props it writes for every
+        particle of their set (definitely, on every path)."""
+        done: set = set()
+        for s in stmts:
+            done |= self._stmt(s, ctl, through)
+        return done
+
+    def _stmt(self, s, ctl: frozenset, through: dict) -> set:
+        m = self.m
+        if isinstance(s, ir.Let):
+            r = self._reads(s.value)
+            self._use(r, s, through)
+            self._write(s, m.writes.get(id(s), ()), r, ctl)
+            return set()
+        if isinstance(s, ir.Assign):
+            r = self._reads(s.value)
+            targets = m.writes.get(id(s), frozenset())
+            if s.op != "=":
+                self._use(set(targets), s, through)
+            self._use(r, s, through)
+            self._write(s, targets, r - set(targets), ctl)
+            # a write through the current particle of a loop over a set
+            if isinstance(s.target, ir.Attr) and isinstance(s.target.value, ir.Name):
+                ps = m.sym.get(id(s.target), frozenset())
+                for x in ps:
+                    if x[0] == "pvar":
+                        b = m.bindings[x[1]]
+                        if b.kind == "neighbour":
+                            self.ghost_written |= {y for y in ps if y[0] == "prop"}
+            for t in targets:
+                if t[0] != "local":  # locals always have a value: not tracked for L007
+                    through[t] = True
+            return set()
+        if isinstance(s, ir.If):
+            r = self._reads(s.cond)
+            self._use(r, s, through)
+            c2 = ctl | frozenset(r)
+            a = self._block(s.body, c2, dict(through))
+            b = self._block(s.orelse, c2, dict(through))
+            return a & b
+        if isinstance(s, ir.Every):
+            r = self._reads(s.interval)
+            self._block(s.body, ctl | frozenset(r), dict(through))
+            return set()
+        if isinstance(s, ir.Foreach):
+            uid = m.uid_of.get(id(s))
+            b = m.bindings[uid] if uid is not None else None
+            # writes seen so far in enclosing loops stay visible (the same outer particle)
+            self._block(s.body, ctl, dict(through))
+            if s.neighbours_of is not None:
+                return set()
+            # writes through the loop's particle at the body's top level cover the set
+            done = set()
+            for st in s.body:
+                if isinstance(st, ir.Assign) and st.op == "=" and isinstance(st.target, ir.Attr):
+                    syms = m.sym.get(id(st.target), frozenset())
+                    if b is not None and ("pvar", b.uid) in syms:
+                        done |= {x for x in syms if x[0] == "prop"}
+            done |= self._covered_by_ifs(s.body, b)
+            self.init_done |= done
+            return done
+        if isinstance(s, ir.Integrate):
+            eqs = [st for st in s.body if isinstance(st, ir.Equation)]
+            for st in s.body:
+                if not isinstance(st, ir.Equation):
+                    self._stmt(st, ctl, through)
+            for st in eqs:
+                r = self._reads(st.rhs)
+                targets = m.writes.get(id(st), frozenset())
+                # the integrator updates the old value: the target is read, then written
+                self._use(set(targets) | r, st, through)
+                self._write(st, targets, r - set(targets), ctl)
+            return set()
+        if isinstance(s, ir.Print):
+            props = m.props.get(s.set, {})
+            r = {("prop", s.set, p) for p in s.props if p in props}
+            self._use(r, s, through)
+            self.roots |= r
+            return set()
+        if isinstance(s, ir.Output):
+            for c in s.columns:
+                r = self._reads(c.value)
+                self._use(r, c, through)
+                self.roots |= r
+            return set()
+        return set()
+
+    def _covered_by_ifs(self, body, b) -> set:
+        # `if c: p.X = a else: p.X = b` at the top level writes X for every particle
+        out = set()
+        if b is None:
+            return out
+        for st in body:
+            if isinstance(st, ir.If) and st.orelse:
+                out |= self._both(st, b)
+        return out
+
+    def _both(self, st: ir.If, b) -> set:
+        def top(stmts):
+            got = set()
+            for x in stmts:
+                if isinstance(x, ir.Assign) and x.op == "=" and isinstance(x.target, ir.Attr):
+                    syms = self.m.sym.get(id(x.target), frozenset())
+                    if ("pvar", b.uid) in syms:
+                        got |= {y for y in syms if y[0] == "prop"}
+                elif isinstance(x, ir.If) and x.orelse:
+                    got |= self._both(x, b)
+            return got
+
+        return top(st.body) & top(st.orelse)
+
+    # ---- liveness: everything the roots are made from
+    def _live(self) -> set:
+        live = set()
+        todo = list(self.roots)
+        while todo:
+            x = todo.pop()
+            if x in live:
+                continue
+            live.add(x)
+            todo.extend(self.deps.get(x, ()))
+        return live
+
+    # ---- findings and facts
+    def _report(self, live: set) -> None:
+        ctx, m = self.ctx, self.m
+        src = ctx.source
+        facts = LivenessFacts()
+        # who reads whom (outside its own update)
+        readers: dict[tuple, set] = {}
+        for t, ds in self.deps.items():
+            for d in ds:
+                if d != t:
+                    readers.setdefault(d, set()).add(t)
+
+        all_syms: set = set()
+        for s in m.sym.values():
+            all_syms |= s
+        all_syms |= self.read_any | self.written
+
+        # properties
+        for sname, decl in m.sets.items():
+            props = m.props[sname]
+            alloc, dropped, written, read = [], [], [], []
+            for p, pdecl in props.items():
+                x = ("prop", sname, p)
+                if x in self.written:
+                    written.append(p)
+                if x in self.read_any:
+                    read.append(p)
+                if p == "pos" or x in live or (p == "id" and x in self.read_any):
+                    alloc.append(p)
+                    continue
+                if pdecl is None:
+                    continue  # id not read: runtime-internal
+                dropped.append(p)
+                referenced = x in all_syms or x in self.roots
+                if x in self.written:
+                    why = self._why_dead(x, readers, live)
+                    self.report(WrittenNeverRead(pdecl.span, what=f"property `{p}` of `{sname}`",
+                                                why=why, data={"set": sname, "prop": p}))
+                elif not referenced:
+                    fixes = delete_lines_fix(src, pdecl, f"Remove unused property `{p}`") \
+                        if len(decl.props) > 1 else ()
+                    self.report(UnusedProperty(pdecl.span, prop=p, set=sname,
+                                              why="never used", fixes=fixes))
+                else:
+                    self.report(UnusedProperty(
+                        pdecl.span, prop=p, set=sname,
+                        why="only read to compute values that are never used"))
+            ghosted, reasons = [], {}
+            for p in props:
+                x = ("prop", sname, p)
+                if x in self.across and p in alloc:
+                    ghosted.append(p)
+                    reasons[p] = self.across[x]
+            facts.sets[sname] = SetLiveness(
+                allocated=tuple(alloc), ghosted=tuple(ghosted), dropped=tuple(dropped),
+                written=tuple(written), read=tuple(read), ghost_reasons=reasons,
+                ghost_written=tuple(p for p in props if ("prop", sname, p) in self.ghost_written),
+            )
+
+        # neighbour lists: pos of their sets is ghosted for the neighbour search
+        used_lists = []
+        for nl in m.nlists:
+            if nl in m.loop_nlist.values():
+                used_lists.append(nl)
+                for st in m.nlists[nl].sets:
+                    sl = facts.sets.get(st)
+                    if sl is not None and "pos" not in sl.ghosted:
+                        sl.ghosted = ("pos",) + sl.ghosted
+                    if sl is not None:
+                        sl.ghost_reasons.setdefault("pos", []).append(f"neighbour search of `{nl}`")
+            else:
+                has_contact = any(c.nlist == nl for c in m.contacts.values())
+                fixes = () if has_contact else delete_lines_fix(
+                    src, m.nlists[nl], f"Remove unused neighbour list `{nl}`")
+                self.report(UnusedNeighbourList(m.nlists[nl].span, nlist=nl, fixes=fixes))
+        facts.nlists_used = tuple(used_lists)
+
+        # contacts
+        used_contacts = []
+        for cname, c in m.contacts.items():
+            x = ("contact", cname)
+            if x in live:
+                used_contacts.append(cname)
+            elif x in self.written:
+                self.report(WrittenNeverRead(c.span, what=f"contact state `{cname}`",
+                                            why=self._why_dead(x, readers, live)))
+            elif x not in all_syms:
+                self.report(UnusedContact(c.span, contact=cname, fixes=delete_lines_fix(
+                    src, c, f"Remove unused contact `{cname}`")))
+            else:
+                self.report(UnusedContact(c.span, contact=cname))
+        facts.contacts_used = tuple(used_contacts)
+
+        # params: any read counts (they cost nothing at run time, but clutter the scene)
+        used_params = {x[1] for x in all_syms if x[0] == "param"}
+        for pname, p in m.params.items():
+            if pname not in used_params:
+                self.report(UnusedParam(p.span, param=pname, fixes=delete_lines_fix(
+                    src, p, f"Remove unused param `{pname}`")))
+        facts.params_used = tuple(p for p in m.params if p in used_params)
+
+        # externs
+        called = {c.func for c in m.extern_calls}
+        for ename, ex in m.externs.items():
+            if ename not in called:
+                self.report(UnusedExtern(ex.span, extern=ename, fixes=delete_lines_fix(
+                    src, ex, f"Remove unused extern `{ename}`")))
+        facts.externs_used = tuple(e for e in m.externs if e in called)
+
+        # locals: read directly anywhere
+        self._unused_locals()
+
+        # read before write (of live values only: an unused one already has its finding)
+        for x, node in sorted(self.first_read_unset.items(), key=lambda kv: (
+                kv[1].span.line, kv[1].span.col)):
+            if x not in live:
+                continue
+            what = f"property `{x[2]}` of `{x[1]}`" if x[0] == "prop" else f"contact `{x[1]}`"
+            self.report(ReadBeforeWrite(node.span, what=what))
+
+        # dead statements
+        facts.dead = self._dead_statements(live)
+        ctx.facts["liveness"] = facts
+
+    def _unused_locals(self) -> None:
+        m, ctx = self.m, self.ctx
+        read = {x[1] for x in self.read_any if x[0] == "local"}
+        for b in m.bindings:
+            if b.kind != "local" or b.uid in read or b.name.startswith("_"):
+                continue
+            let = b.node
+            fixes = ()
+            if self._pure(let.value) and self._has_siblings(let):
+                fixes = delete_lines_fix(ctx.source, let, f"Remove unused local `{b.name}`")
+            self.report(UnusedLocal(let.span, local=b.name, fixes=fixes))
+
+    def _pure(self, e) -> bool:
+        for n in expr_walk(e):
+            if isinstance(n, ir.Call) and (n.func in _IMPURE or n.func in self.m.externs):
+                return False
+        return True
+
+    def _has_siblings(self, let) -> bool:
+        # deleting the only statement of a block would leave the block empty
+        if self.block_len is None:
+            self.block_len = {}
+            for blk in stmt_blocks(self.m.program):
+                for x in blk:
+                    self.block_len[id(x)] = len(blk)
+        return self.block_len.get(id(let), 0) > 1
+
+    def _why_dead(self, x, readers, live) -> str:
+        rs = [r for r in readers.get(x, ()) if r not in live]
+        if not rs:
+            return "written but never read"
+        names = sorted(self._sym_name(r) for r in rs)
+        return "written, but only used for values that are never used (" + ", ".join(names) + ")"
+
+    def _sym_name(self, x) -> str:
+        if x[0] == "prop":
+            return f"{x[1]}.{x[2]}"
+        if x[0] == "local":
+            return self.m.bindings[x[1]].name
+        return str(x[1])
+
+    def _dead_statements(self, live: set) -> list:
+        dead_ids = set()
+        dead = []
+        for stmt, targets in self.write_stmts:
+            if targets and not any(t in live for t in targets):
+                dead_ids.add(id(stmt))
+        # compound statements all of whose contents are dead are dead too
+        def visit(s) -> bool:
+            if id(s) in dead_ids:
+                return True
+            if isinstance(s, (ir.If, ir.Foreach, ir.Every, ir.Integrate)):
+                kids = list(s.body) + list(getattr(s, "orelse", ()))
+                results = [visit(k) for k in kids]
+                if kids and all(results):
+                    dead_ids.add(id(s))
+                    return True
+            return False
+
+        for d in self.m.program.decls:
+            if isinstance(d, (ir.Init, ir.Timeloop)):
+                for s in d.body:
+                    visit(s)
+        for blk in stmt_blocks(self.m.program):
+            for n in blk:
+                if id(n) in dead_ids:
+                    n.ann["dead"] = True
+                    dead.append(n)
+        dead.sort(key=lambda n: (n.span.line, n.span.col))
+        return dead

@@ -1,0 +1,729 @@
+"""Pass "operators": operator applications, redundant work, loop invariants (the O family).
+
+What it records (``ctx.facts["operators"]``, an :class:`OperatorFacts`) for the code
+generator and ``ppme-lint --explain-scene``:
+
+* ``derived``: per integrator block (and per top-level region for applications outside
+  integrators) the *derived fields*: every application of a differential operator
+  (∇², ∇, ∇·, ∂/∂x), once per distinct operand field, with the name the code generator
+  gives it (``lap_U``, ``grad_p``, ``div_v``, ``dU_dx``; unique in the scene and never a
+  name the program declares). Every ``Diff`` node carries
+  ``ann["derived"]`` = the name of its field. Fields are per stage: an rk4 block evaluates
+  them 4 times a step (``stages``), each time at that stage's state; leapfrog and verlet
+  apply their equations in order, so an equation writing ``U`` between two ``∇²U`` makes
+  the second a new field (``lap_U_2``).
+* ``redundant``: structurally equal applications (IR nodes compare equal ignoring spans) of
+  an operator or of an expensive pure function (sqrt, norm, exp, log, pow, trig, hypot,
+  cbrt, ...) within one stage / one loop iteration, with no write in between to anything
+  they read, and available on every path (an application in one branch of an ``if`` does
+  not make a later one redundant). Reported as O001 (operator) / O002 (function) with the
+  place of the first application; the repeated calls carry ``ann["derived"]`` = the local
+  the code generator computes once.
+* ``hoisted``: loop-invariant expressions inside particle loops, neighbour loops, the
+  implicit per-particle loop of an integrator block and reductions (O003, info). The
+  largest subexpression that reads nothing bound or written inside a loop is hoisted out
+  of the outermost loop it does not depend on; the node carries ``ann["hoist"]`` (a
+  :class:`Hoist`).
+
+Threshold for hoisting: an invariant is recorded only when it costs at least
+``HOIST_MIN_COST`` = 2 operations, counting each arithmetic, comparison or vector operation
+and cheap call as 1, an expensive function or a non-integer power as 8, a reduction or an
+operator as 20, and a unary sign or an all-literal subexpression (``1/2``, ``sin(30 [deg])``,
+folded by the compiler) as 0. So ``2 R`` or ``rc²`` (one multiply) stay where they are, as
+LLVM would hoist them anyway, while ``m m/(m+m)`` or ``sqrt(T0 / t)`` are hoisted.
+Invariants in ``init`` (which runs once) are recorded but not reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .. import ir
+from ..diagnostics import INFO, WARNING, Rule
+from . import Context, Pass
+from .liveness import SceneModel, expr_children, expr_walk, scene_model
+
+EXPENSIVE = frozenset(
+    "sqrt cbrt exp expm1 log log1p log2 log10 pow hypot sin cos tan asin acos atan atan2 "
+    "sinh cosh tanh norm normalize".split()
+)
+IMPURE = frozenset(("random", "gauss", "removed"))
+HOIST_MIN_COST = 2
+_EXPENSIVE_COST, _BIG_COST = 8, 20
+DIFF_SYMBOL = {"lap": "∇²", "grad": "∇", "div": "∇·", "partial": "∂"}
+STAGES = {"rk4": 4, "euler": 1, "leapfrog": 1, "verlet": 1}
+
+
+# --------------------------------------------------------------------------- rules
+
+
+class RedundantOperator(Rule):
+    code = "O001"
+    name = "redundant-operator"
+    severity = WARNING
+    template = (
+        "`{expr}` is applied again to the same operand with nothing written in between "
+        "(first at line {line}, column {col}); it is computed once as `{derived}`"
+    )
+    doc = """A differential operator (∇², ∇, ∇·, ∂/∂x) applied more than once to the same
+operand within one integrator stage (or one loop iteration), with no write to the operand
+in between. Each application costs a pass over every particle's neighbours; the code
+generator computes the field once (the derived field named in the message), so write it
+once too, e.g. with a `let`. Across the equations of an euler or rk4 block nothing is
+written until the stage ends; leapfrog and verlet write each equation's target in turn.
+
+Bad:
+    rk4 c:
+        ∂U/∂t = Du ∇²U + ∇²U V
+        ∂V/∂t = Dv ∇²V - ∇²U V       # ∇²U again
+
+Good:
+    rk4 c:
+        let lapU = ∇²U
+        ∂U/∂t = Du lapU + lapU V
+        ∂V/∂t = Dv ∇²V - lapU V
+"""
+
+
+class RedundantCall(Rule):
+    code = "O002"
+    name = "redundant-call"
+    severity = WARNING
+    template = (
+        "`{expr}` is computed again with the same arguments and nothing written in between "
+        "(first at line {line}, column {col}); it is computed once as `{derived}`"
+    )
+    doc = """An expensive pure function (sqrt, cbrt, exp, log, pow, hypot, trigonometric and
+hyperbolic functions, norm, normalize, or a non-integer power) applied twice to the same
+arguments in one loop iteration or stage, with nothing they read written in between and
+the first application on every path to the second. random(), gauss() and extern
+functions are never merged.
+
+Bad:
+    foreach q in neighbours(p, nb):
+        let n = (p.pos - q.pos) / norm(p.pos - q.pos)
+        let δ = 2 R - norm(p.pos - q.pos)
+
+Good:
+    foreach q in neighbours(p, nb):
+        let r = norm(p.pos - q.pos)
+        let n = (p.pos - q.pos) / r
+        let δ = 2 R - r
+"""
+
+
+class LoopInvariant(Rule):
+    code = "O003"
+    name = "loop-invariant"
+    severity = INFO
+    template = "`{expr}` does not change inside {loop}: it will be hoisted out of it"
+    doc = """An expression inside a particle loop, a neighbour loop, an integrator block or a
+reduction that reads nothing bound or written inside the loop (only params, constants,
+outer locals, or the outer particle inside a neighbour loop). The code generator computes
+it once, outside the loop. Reported as information for the loops of the `timeloop` (they
+run every step; invariants in `init` are hoisted too, silently); invariants cheaper than
+two operations (`2 R`, `rc²`) are left alone, and all-literal parts (`1/2`) are folded.
+
+Example (hoisted out of `foreach p in grains`):
+    foreach p in grains:
+        foreach q in neighbours(p, nb):
+            let meff = m m / (m + m)
+"""
+
+
+# --------------------------------------------------------------------------- facts
+
+
+@dataclass
+class DerivedField:
+    """One field the code generator computes once per stage: ``name = op(operand)``."""
+
+    name: str
+    node: ir.Diff  # the first application
+    op: str
+    axis: str | None
+    set: str | None  # the set whose properties the operand reads
+    props: tuple[str, ...]  # the properties the operand reads
+    uses: list = field(default_factory=list)  # every Diff node that reads this field
+
+
+@dataclass
+class DerivedBlock:
+    """The derived fields of one integrator block (or of a region outside integrators)."""
+
+    block: ir.Node | None  # the Integrate node; None outside integrator blocks
+    region: str  # "rk4 c", "timeloop", "init"
+    method: str | None
+    set: str | None
+    stages: int  # evaluations per time step; each evaluation recomputes the fields
+    fields: list[DerivedField] = field(default_factory=list)
+
+    @property
+    def pairs(self) -> list[tuple[str, ir.Diff]]:
+        return [(f.name, f.node) for f in self.fields]
+
+
+@dataclass
+class RedundantGroup:
+    kind: str  # "operator" | "call"
+    name: str  # the derived field / local computed once
+    first: ir.Expr
+    repeats: list = field(default_factory=list)
+
+
+@dataclass
+class Hoist:
+    node: ir.Expr
+    level: ir.Node  # the outermost loop it moves out of (Foreach, Integrate, Reduction)
+    inner: ir.Node  # the innermost loop it is in
+    cost: int
+    conditional: bool  # inside an if/every within that loop: hoisting evaluates it anyway
+
+
+@dataclass
+class OperatorFacts:
+    derived: list[DerivedBlock] = field(default_factory=list)
+    redundant: list[RedundantGroup] = field(default_factory=list)
+    hoisted: list[Hoist] = field(default_factory=list)
+
+    def fields_of(self, block: ir.Node) -> list[tuple[str, ir.Diff]]:
+        for b in self.derived:
+            if b.block is block:
+                return b.pairs
+        return []
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def expr_text(lines: list[str], node: ir.Node) -> str:
+    """The source text of an expression (one line), or a plain rendering."""
+    sp = node.span
+    if sp.line and sp.line == sp.end_line:
+        if sp.line <= len(lines):
+            t = lines[sp.line - 1][sp.col - 1 : sp.end_col - 1]
+            if t.strip():
+                return t.strip()
+    return render(node)
+
+
+def render(n: ir.Node) -> str:
+    """A compact rendering of an expression (for nodes without a span)."""
+    if isinstance(n, ir.Num):
+        v = n.value
+        s = repr(int(v)) if isinstance(v, float) and v.is_integer() else repr(v)
+        if n.unit is not None:
+            s += " [" + " ".join(f"{u}^{e}" if e != 1 else u for u, e in n.unit.terms) + "]"
+        return s
+    if isinstance(n, ir.Name):
+        return n.id
+    if isinstance(n, ir.Attr):
+        return f"{render(n.value)}.{n.attr}"
+    if isinstance(n, ir.Unary):
+        return f"{n.op}{' ' if n.op == 'not' else ''}{render(n.operand)}"
+    if isinstance(n, ir.BinOp):
+        return f"({render(n.left)} {n.op} {render(n.right)})"
+    if isinstance(n, ir.Call):
+        return f"{n.func}(" + ", ".join(render(a) for a in n.args) + ")"
+    if isinstance(n, ir.Diff):
+        if n.op == "partial":
+            return f"∂{render(n.operand)}/∂{n.axis}"
+        return DIFF_SYMBOL.get(n.op, n.op) + render(n.operand)
+    if isinstance(n, ir.Reduction):
+        if n.expr is None:
+            return f"{n.op}({n.var} in {n.set})"
+        return f"{n.op}({render(n.expr)} for {n.var} in {n.set})"
+    if isinstance(n, ir.IfExp):
+        return f"({render(n.then)} if {render(n.cond)} else {render(n.orelse)})"
+    return type(n).__name__
+
+
+def loop_text(node: ir.Node) -> str:
+    line = f" (line {node.span.line})" if node.span.line else ""
+    if isinstance(node, ir.Foreach):
+        if node.neighbours_of is not None:
+            nl = f", {node.nlist}" if node.nlist else ""
+            return f"`foreach {node.var} in neighbours({node.neighbours_of}{nl})`{line}"
+        return f"`foreach {node.var} in {node.set}`{line}"
+    if isinstance(node, ir.Integrate):
+        return f"`{node.method} {node.set}`{line}"
+    if isinstance(node, ir.Reduction):
+        return f"`{node.op}(... for {node.var} in {node.set})`{line}"
+    return type(node).__name__
+
+
+class _Info:
+    __slots__ = ("key", "reads", "dep", "pure", "cost", "literal", "diff")
+
+    def __init__(self, key, reads, dep, pure, cost, literal, diff):
+        self.key = key  # structural key (equal keys: equal nodes, spans ignored)
+        self.reads = reads  # frozenset of symbols
+        self.dep = dep  # innermost binding level read (-1: none)
+        self.pure = pure
+        self.cost = cost
+        self.literal = literal  # only literals: the compiler folds it
+        self.diff = diff  # contains a differential operator
+
+
+class _Entry:
+    __slots__ = ("node", "versions", "group", "derived")
+
+    def __init__(self, node, versions, derived=None):
+        self.node = node
+        self.versions = versions
+        self.group: RedundantGroup | None = None
+        self.derived = derived  # DerivedField for field entries
+
+
+# --------------------------------------------------------------------------- the pass
+
+
+class OperatorsPass(Pass):
+    name = "operators"
+    requires = ("parse",)
+    provides = "facts['operators']: derived fields, redundant applications, hoisted invariants"
+
+    def apply(self, ctx: Context) -> None:
+        model = scene_model(ctx)
+        if model is None:
+            return
+        walker = _Operators(ctx, model)
+        try:
+            walker.run()
+        except RecursionError:  # absurdly deep statement nesting: report what we have
+            pass
+        ctx.facts["operators"] = walker.facts
+
+
+class _Operators:
+    def __init__(self, ctx: Context, model: SceneModel):
+        self.ctx = ctx
+        self.m = model
+        self.facts = OperatorFacts()
+        self.intern: dict[tuple, int] = {}
+        self.frames: list[ir.Node] = []
+        self.if_depths: list[int] = []
+        self.ver: dict[tuple, int] = {}
+        self.avail: dict[tuple, _Entry] = {}
+        self.scopes: list[list] = []
+        self.block: DerivedBlock | None = None
+        self.block_scope = 0  # index in self.scopes of the current block's scope
+        self.region_blocks: dict[str, DerivedBlock] = {}
+        self.region = ""
+        self.used_names = self._program_names()
+        self.call_count: dict[str, int] = {}
+        self.lines = ctx.source.split("\n")
+
+    def _program_names(self) -> set:
+        m = self.m
+        names = set(m.params) | set(m.sets) | set(m.nlists) | set(m.contacts) | set(m.externs)
+        for props in m.props.values():
+            names |= set(props)
+        names |= {b.name for b in m.bindings}
+        return names
+
+    # ---- driver
+    def run(self) -> None:
+        for d in self.m.program.decls:
+            if isinstance(d, ir.Init):
+                self._region("init", d.body)
+        for d in self.m.program.decls:
+            if isinstance(d, ir.Timeloop):
+                self._region("timeloop", d.body)
+
+    def _region(self, name: str, body) -> None:
+        # each region starts afresh: a time step sees nothing computed in the previous one
+        self.ver.clear()
+        self.avail.clear()
+        self.region = name
+        self.block = None
+        self.scopes = [[]]
+        self.block_scope = 0
+        self._block(body)
+
+    # ---- availability (a value computed earlier, not killed by a write since)
+    def _valid(self, e: _Entry) -> bool:
+        ver = self.ver
+        return all(ver.get(s, 0) == v for s, v in e.versions)
+
+    def _lookup(self, key) -> _Entry | None:
+        e = self.avail.get(key)
+        if e is not None and self._valid(e):
+            return e
+        return None
+
+    def _add(self, key, node, reads, derived=None, scope: int = -1) -> _Entry:
+        ver = self.ver
+        e = _Entry(node, tuple((s, ver.get(s, 0)) for s in reads if s[0] != "pvar"), derived)
+        self.avail[key] = e
+        self.scopes[scope].append(key)
+        return e
+
+    def _bump(self, syms) -> None:
+        ver = self.ver
+        for s in syms:
+            ver[s] = ver.get(s, 0) + 1
+
+    def _scoped(self, fn, *args) -> None:
+        # values computed inside a branch or a loop body are not available after it
+        self.scopes.append([])
+        try:
+            fn(*args)
+        finally:
+            for k in self.scopes.pop():
+                self.avail.pop(k, None)
+
+    # ---- statements
+    def _block(self, stmts) -> None:
+        for s in stmts:
+            self._stmt(s)
+
+    def _stmt(self, s) -> None:
+        m = self.m
+        if isinstance(s, ir.Let):
+            self._expr(s.value)
+            self._bump(m.writes.get(id(s), ()))
+        elif isinstance(s, ir.Assign):
+            self._expr(s.value)
+            self._bump(m.writes.get(id(s), ()))
+        elif isinstance(s, ir.If):
+            self._expr(s.cond)
+            self.if_depths.append(len(self.frames))
+            self._scoped(self._block, s.body)
+            self._scoped(self._block, s.orelse)
+            self.if_depths.pop()
+        elif isinstance(s, ir.Every):
+            self._expr(s.interval)
+            self.if_depths.append(len(self.frames))
+            self._scoped(self._block, s.body)
+            self.if_depths.pop()
+        elif isinstance(s, ir.Foreach):
+            self.frames.append(s)
+            # the body runs again and again: what it writes is stale at its start
+            self._bump(m.frame_writes.get(id(s), ()))
+            self._scoped(self._block, s.body)
+            self.frames.pop()
+        elif isinstance(s, ir.Integrate):
+            self._integrate(s)
+        elif isinstance(s, ir.Output):
+            for c in s.columns:
+                self._expr(c.value)
+
+    def _integrate(self, s: ir.Integrate) -> None:
+        m = self.m
+        outer_block = self.block
+        self.block = DerivedBlock(s, f"{s.method} {s.set}", s.method, s.set,
+                                  STAGES.get(s.method, 1))
+        self.facts.derived.append(self.block)
+        self.frames.append(s)
+        self._bump(m.frame_writes.get(id(s), ()))  # each stage sees the previous one's writes
+        outer_scope = self.block_scope
+
+        def stage():
+            self.block_scope = len(self.scopes) - 1
+            eqs = []
+            for st in s.body:
+                if isinstance(st, ir.Equation):
+                    eqs.append(st)
+                else:
+                    self._stmt(st)
+            in_order = s.method in ("leapfrog", "verlet")
+            for st in eqs:
+                self._expr(st.rhs)
+                if in_order:  # each equation sees the values already updated
+                    self._bump(m.writes.get(id(st), ()))
+            if not in_order:  # euler / rk4: every right side at the stage's state
+                for st in eqs:
+                    self._bump(m.writes.get(id(st), ()))
+
+        self._scoped(stage)
+        self.frames.pop()
+        self.block = outer_block
+        self.block_scope = outer_scope
+
+    # ---- expressions
+    def _info(self, e) -> dict:
+        """Post-order, without recursion: structural key, reads, cost, purity."""
+        m = self.m
+        sym, unresolved, externs = m.sym, m.unresolved, m.externs
+        out: dict[int, _Info] = {}
+        intern = self.intern
+        bindings = m.bindings
+        empty = frozenset()
+        stack = [(e, False)]
+        while stack:
+            n, done = stack.pop()
+            t = type(n)
+            if not done:
+                stack.append((n, True))
+                if t is ir.Attr and id(n) in sym:
+                    continue  # a property access is a leaf
+                for c in expr_children(n):
+                    stack.append((c, False))
+                continue
+            syms = sym.get(id(n))
+            if syms is not None:  # a name or a property access: a leaf
+                dep = -1
+                for x in syms:
+                    if x[0] == "pvar" or x[0] == "local":
+                        lv = bindings[x[1]].level
+                        if lv > dep:
+                            dep = lv
+                if t is ir.Attr:
+                    tag = ("a", n.attr, n.value.id)
+                else:
+                    tag = ("n", n.id)
+                key = intern.setdefault(tag, len(intern))
+                out[id(n)] = _Info(key, syms, dep, True, 0, False, False)
+                continue
+            pure, diff, cost, dep = True, False, 0, -1
+            reads = empty
+            keys = []
+            for c in expr_children(n):
+                k = out.get(id(c))
+                if k is None:
+                    continue
+                keys.append(k.key)
+                pure = pure and k.pure
+                diff = diff or k.diff
+                cost += k.cost
+                if k.dep > dep:
+                    dep = k.dep
+                if k.reads:
+                    reads = k.reads if not reads else reads | k.reads
+            if t is ir.Num:
+                tag = ("N", n.value, (n.unit.terms, n.unit.scale) if n.unit else None)
+            elif t is ir.Name:
+                tag = ("n", n.id)
+                if id(n) in unresolved:
+                    pure = False  # unknown: never merged nor hoisted
+            elif t is ir.BinOp:
+                tag = ("b", n.op, *keys)
+                cost += _EXPENSIVE_COST if n.op == "^" and not _small_int(n.right) else 1
+            elif t is ir.Attr:
+                tag = ("a", n.attr, *keys)
+            elif t is ir.Unary:
+                tag = ("u", n.op, *keys)
+                cost += 1 if n.op == "not" else 0
+            elif t is ir.Call:
+                tag = ("c", n.func, *keys)
+                if n.func in IMPURE or n.func in externs:
+                    pure = False
+                    cost += _EXPENSIVE_COST
+                elif n.func in EXPENSIVE:
+                    cost += _EXPENSIVE_COST
+                else:
+                    cost += 1
+            elif t is ir.Diff:
+                tag = ("d", n.op, n.axis, *keys)
+                cost += _BIG_COST
+                diff = True
+            elif t is ir.Reduction:
+                tag = ("r", n.op, n.var, n.set, *keys)
+                cost += _BIG_COST
+                own = ("pvar", m.uid_of.get(id(n), -1))
+                if own in reads:
+                    reads = reads - {own}
+                    dep = max((bindings[x[1]].level for x in reads if x[0] in ("pvar", "local")),
+                              default=-1)
+            elif t is ir.IfExp:
+                tag = ("i", *keys)
+                cost += 1
+            else:
+                tag = ("?", id(n))
+            key = intern.setdefault(tag, len(intern))
+            literal = pure and not diff and not reads and t is not ir.Reduction
+            if literal:
+                cost = 0
+            out[id(n)] = _Info(key, reads, dep, pure, cost, literal, diff)
+        return out
+
+    def _expr(self, e) -> None:
+        if e is None:
+            return
+        info = self._info(e)
+        d = len(self.frames)
+        # pre-order: node, whether its parent is hoisted, enclosing reductions
+        stack = [(e, False, ())]
+        while stack:
+            n, parent_hoisted, reds = stack.pop()
+            ni = info.get(id(n))
+            if ni is None:
+                continue
+            level = self._hoist_level(ni, d, len(reds))
+            if level is not None and not parent_hoisted and ni.cost >= HOIST_MIN_COST:
+                self._hoist(n, ni, level, d, reds)
+            if self._candidate(n, ni):
+                continue  # a repeat: its parts are part of the repeat
+            if isinstance(n, ir.Attr) and id(n) in self.m.sym:
+                continue
+            inner_reds = reds + (n,) if isinstance(n, ir.Reduction) else reds
+            for c in reversed(expr_children(n)):
+                stack.append((c, level is not None, inner_reds))
+
+    # ---- loop invariants
+    def _hoist_level(self, ni: _Info, d: int, r: int) -> int | None:
+        """Index of the outermost enclosing loop (statement frames, then reductions) that
+        the value does not depend on, if the innermost is one of them."""
+        if not ni.pure or ni.diff or ni.literal or d + r == 0:
+            return None
+        k = ni.dep + 1
+        fw = self.m.frame_writes
+        while k < d and ni.reads & fw.get(id(self.frames[k]), frozenset()):
+            k += 1
+        return k if k <= d + r - 1 else None
+
+    def _hoist(self, n, ni: _Info, level: int, d: int, reds) -> None:
+        frames = list(self.frames) + list(reds)
+        out_of, inner = frames[level], frames[-1]
+        conditional = any(depth > level for depth in self.if_depths)
+        h = Hoist(n, out_of, inner, ni.cost, conditional)
+        n.ann["hoist"] = h
+        self.facts.hoisted.append(h)
+        if self.region != "timeloop":
+            return  # init runs once: hoisting there is recorded, not worth a finding
+        self.ctx.report(LoopInvariant(n.span, expr=expr_text(self.lines, n),
+                                      loop=loop_text(out_of), data={"cost": ni.cost}))
+
+    # ---- operator applications and expensive calls
+    def _candidate(self, n, ni: _Info) -> bool:
+        """Track an application; True when it repeats an available one."""
+        if isinstance(n, ir.Diff):
+            return self._diff(n, ni)
+        is_call = isinstance(n, ir.Call) and n.func in EXPENSIVE and n.func not in self.m.externs
+        is_pow = isinstance(n, ir.BinOp) and n.op == "^" and not _small_int(n.right)
+        if not (is_call or is_pow) or not ni.pure or ni.literal:
+            return False
+        key = ("val", ni.key)
+        first = self._lookup(key)
+        if first is None:
+            self._add(key, n, ni.reads)
+            return False
+        g = first.group
+        if g is None:
+            g = RedundantGroup("call", self._fresh(n.func if is_call else "pow"), first.node)
+            first.group = g
+            first.node.ann["derived"] = g.name
+            self.facts.redundant.append(g)
+        g.repeats.append(n)
+        n.ann["derived"] = g.name
+        sp = first.node.span
+        self.ctx.report(RedundantCall(n.span, expr=expr_text(self.lines, n), line=sp.line,
+                                      col=sp.col, derived=g.name))
+        return True
+
+    def _diff(self, n: ir.Diff, ni: _Info) -> bool:
+        block = self._current_block()
+        vkey = ("val", ni.key)
+        first = self._lookup(vkey)
+        if first is not None:
+            f = first.derived
+            g = first.group
+            if g is None:
+                g = RedundantGroup("operator", f.name if f else "?", first.node)
+                first.group = g
+                self.facts.redundant.append(g)
+            g.repeats.append(n)
+            if f is not None:
+                f.uses.append(n)
+                n.ann["derived"] = f.name
+            sp = first.node.span
+            self.ctx.report(RedundantOperator(n.span, expr=expr_text(self.lines, n),
+                                              line=sp.line, col=sp.col,
+                                              derived=f.name if f else "?"))
+            return True
+        # the field (the operand over the whole set): ∇²U in an equation and ∇²p.U in a
+        # loop over the same set are one field, evaluated at different particles
+        fkey, fset, fprops = self._field_key(n)
+        field_reads = frozenset(x for x in ni.reads if x[0] != "pvar")
+        fentry = self._lookup(("field", id(block), fkey))
+        if fentry is None:
+            f = DerivedField(self._field_name(n, block), n, n.op, n.axis, fset, fprops)
+            block.fields.append(f)
+            # a field is computed for the whole set once per stage, so it stays available
+            # after the loop or branch that first needed it, until its operand is written
+            self._add(("field", id(block), fkey), n, field_reads, derived=f,
+                      scope=self.block_scope)
+        else:
+            f = fentry.derived
+        f.uses.append(n)
+        n.ann["derived"] = f.name
+        self._add(vkey, n, ni.reads, derived=f)
+        return False
+
+    def _current_block(self) -> DerivedBlock:
+        if self.block is not None:
+            return self.block
+        b = self.region_blocks.get(self.region)
+        if b is None:
+            b = DerivedBlock(None, self.region, None, None, 1)
+            self.region_blocks[self.region] = b
+            self.facts.derived.append(b)
+        return b
+
+    def _field_key(self, n: ir.Diff):
+        """A key of the operand in which property reads name the property, not the
+        particle variable; also the set and properties it reads."""
+        m = self.m
+        props, sets = [], []
+        parts = []
+        for x in expr_walk(n.operand):
+            s = m.sym.get(id(x))
+            if s is not None and (isinstance(x, ir.Attr) or any(y[0] == "prop" for y in s)):
+                ps = sorted(y for y in s if y[0] == "prop")
+                parts.append(("P", tuple(ps)))
+                for y in ps:
+                    sets.append(y[1])
+                    props.append(y[2])
+            elif isinstance(x, ir.Name) and id(x) in m.pvar_base:
+                continue
+            else:
+                parts.append(_shallow(x))
+        key = (n.op, n.axis, tuple(parts))
+        fset = sets[0] if sets else (self.block.set if self.block else None)
+        return key, fset, tuple(dict.fromkeys(props))
+
+    def _field_name(self, n: ir.Diff, block: DerivedBlock) -> str:
+        opnd = n.operand
+        base = None
+        if isinstance(opnd, ir.Name):
+            base = opnd.id
+        elif isinstance(opnd, ir.Attr) and isinstance(opnd.value, ir.Name):
+            base = opnd.attr
+        if n.op == "partial":
+            name = f"d{base}_d{n.axis}" if base else f"d_d{n.axis}"
+        else:
+            name = f"{n.op}_{base}" if base else n.op
+        taken = {f.name for b in self.facts.derived for f in b.fields} | self.used_names
+        if name not in taken:
+            return name
+        k = 2
+        while f"{name}_{k}" in taken:
+            k += 1
+        return f"{name}_{k}"
+
+    def _fresh(self, func: str) -> str:
+        k = self.call_count.get(func, 0)
+        while True:
+            k += 1
+            name = f"{func}_{k}"
+            if name not in self.used_names:
+                self.call_count[func] = k
+                self.used_names.add(name)
+                return name
+
+
+def _small_int(e) -> bool:
+    # x^n with a small integer n is a few multiplications, not a pow()
+    if isinstance(e, ir.Unary) and e.op == "-":
+        e = e.operand
+    return isinstance(e, ir.Num) and float(e.value).is_integer() and abs(e.value) <= 8
+
+
+def _shallow(x: ir.Node) -> tuple:
+    if isinstance(x, ir.Num):
+        return ("N", x.value)
+    if isinstance(x, ir.Name):
+        return ("n", x.id)
+    return (type(x).__name__, getattr(x, "op", None), getattr(x, "attr", None),
+            getattr(x, "func", None))

@@ -1,0 +1,1036 @@
+"""Source text -> IR (``ppme_analysis.ir``), with a span on every node.
+
+The grammar (``ppme.lark``) is parsed by lark's LALR parser with the IR built by an inline
+transformer: each reduction builds its IR node at once, so no parse tree is kept and no
+step recurses (``"(" * 100000`` or ``"1+" * 200000`` cannot hit Python's recursion limit;
+a depth limit gives a P004 diagnostic instead of a tree too deep for the passes).
+
+Error recovery: a file whose whole parse fails is parsed again item by item (an item starts
+at a line beginning in column 1 and runs to the next one), so one bad item does not hide
+errors in the others. Every diagnostic has an absolute position.
+
+The built parser is cached (lark ``cache=``) under the user cache directory, so a cold
+``ppme-lint`` does not rebuild the LALR tables.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from fractions import Fraction
+from pathlib import Path
+
+import re
+
+from lark import Lark, Transformer
+from lark.lexer import Lexer
+from lark.exceptions import UnexpectedInput, UnexpectedToken
+from lark.lexer import PatternStr
+
+from .. import ir
+from ..diagnostics import Diagnostic
+from . import rules as R
+
+GRAMMAR_PATH = Path(__file__).with_name("ppme.lark")
+
+MAX_PAREN_DEPTH = 100  # open ( and [ at once
+MAX_INDENT_DEPTH = 50  # nested blocks
+MAX_EXPR_DEPTH = 150  # IR expression tree depth (passes may walk expressions recursively)
+
+_SUPERSCRIPT_DIGITS = {c: i for i, c in enumerate("⁰¹²³⁴⁵⁶⁷⁸⁹")}
+_UNICODE_CMP = {"≤": "<=", "≥": ">=", "≠": "!="}
+_POW = {"^": "^", "**": "^"}
+_AXES = ir.AXES
+# precedence of the infix operators (higher binds tighter); 9 (^) is right-associative,
+# 5 (comparisons) non-associative, the rest left-associative
+_INFIX_PREC = {
+    "or": 2, "and": 3,
+    "<": 5, "<=": 5, ">": 5, ">=": 5, "==": 5, "!=": 5, "≤": 5, "≥": 5, "≠": 5,
+    "+": 6, "-": 6,
+    "*": 7, "/": 7, "·": 7, "×": 7,
+    "^": 9, "**": 9,
+}
+
+
+def _misplaced_prefix(op: str, ops) -> str:
+    after = ops[-1][2] if ops else ""
+    if op == "not":
+        return f"'not' cannot stand here (after '{after}'); write ({after} (not ...)) with parentheses"
+    return f"'{op}' cannot follow '{after}' here"
+_REDUCTIONS = ("sum", "mean", "min", "max")
+
+
+class _Abort(Exception):
+    """Stops the parse of one item with a diagnostic (nesting too deep, bad indentation)."""
+
+    def __init__(self, diag: Diagnostic):
+        super().__init__(diag.message)
+        self.diag = diag
+
+
+# --------------------------------------------------------------------------- lexer
+
+
+class Tok:
+    """A token: lighter than lark's (a slotted object, not a str subclass with a dict).
+    Lines are absolute (the lexer adds the line offset of the item being parsed)."""
+
+    __slots__ = ("type", "value", "line", "column", "end_line", "end_column", "start_pos", "end_pos")
+
+    def __init__(self, type, value, line, column, end_line, end_column, start_pos, end_pos):
+        self.type = type
+        self.value = value
+        self.line = line
+        self.column = column
+        self.end_line = end_line
+        self.end_column = end_column
+        self.start_pos = start_pos
+        self.end_pos = end_pos
+
+    def __repr__(self):
+        return f"Tok({self.type}, {self.value!r}, {self.line}:{self.column})"
+
+
+_SUPERSCRIPTS = "⁰¹²³⁴⁵⁶⁷⁸⁹"
+# Mirrors the terminals of ppme.lark (the grammar stays the reference: its literal
+# terminals are looked up by value when the lexer is built, and tests compare both).
+_MASTER = re.compile(
+    "|".join(
+        [
+            r"(?P<WS>[ \t\f]+)",
+            r"(?P<NL>(?:(?:#[^\n]*)?\r?\n[\t ]*)+)",
+            r"(?P<NUMBER>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)",
+            rf"(?P<WORD>(?:[^\W\d{_SUPERSCRIPTS}]|_)[^\W{_SUPERSCRIPTS}]*)",
+            r'(?P<STRING>"(?:[^"\\\n]|\\.)*")',
+            rf"(?P<SUPERSCRIPT>⁻?[{_SUPERSCRIPTS}]+)",
+            r"(?P<PUNCT>\*\*|\+=|-=|\*=|/=|<=|>=|==|!=|->|∇²|∇·|[-+*/^<>=()\[\],:.·×≤≥≠∇∂√])",
+        ]
+    )
+)
+_OPEN = {"LPAR": "RPAR", "LSQB": "RSQB"}
+_CLOSE = ("RPAR", "RSQB")
+
+
+class PpmeLexer(Lexer):
+    """The lexer lark drives (interface 2: it sees the parser state).
+
+    One master-regex match per token. Keywords are contextual as with lark's contextual
+    lexer: a word is a keyword only where the parser accepts that keyword, otherwise a
+    name; a name directly followed by "(" is FUNC where a call may stand. Indentation
+    (INDENT/DEDENT, newlines ignored inside brackets) is handled here too, with limits
+    on nesting and a diagnostic for a dedent that matches no enclosing block.
+    """
+
+    __future_interface__ = 2
+
+    def __init__(self, lexer_conf):
+        self.keywords: dict[str, str] = {}
+        self.punct: dict[str, str] = {}
+        for t in lexer_conf.terminals:
+            if isinstance(t.pattern, PatternStr):
+                v = t.pattern.value
+                (self.keywords if v.isidentifier() else self.punct)[v] = t.name
+        self.line0 = 0
+        self.open_stack: list[Tok] = []
+        self.last_real: Tok | None = None
+
+    def lex(self, lexer_state, parser_state):
+        ts = lexer_state.text
+        text = ts.text if hasattr(ts, "text") else ts
+        pos = ts.start if hasattr(ts, "start") else 0
+        end = ts.end if hasattr(ts, "end") else len(text)
+        states = parser_state.parse_conf.states
+        stack = parser_state.state_stack
+        keywords = self.keywords
+        punct = self.punct
+        match = _MASTER.match
+        opened = self.open_stack = []
+        self.last_real = None
+        levels = [0]
+        line = 1 + self.line0
+        line_start = pos  # index of the first character of the current line
+        while pos < end:
+            m = match(text, pos)
+            if m is None:
+                col = pos - line_start + 1
+                sp = ir.Span(line, col, line, col + 1)
+                ch = text[pos]
+                if ch == '"':
+                    raise _Abort(R.UnterminatedString(sp))
+                shown = repr(ch)[1:-1] if not ch.isprintable() or ch.isspace() else ch
+                raise _Abort(R.InvalidCharacter(sp, char=shown, codepoint=f"U+{ord(ch):04X}"))
+            kind = m.lastgroup
+            value = m.group()
+            nxt = m.end()
+            if kind == "WS":
+                pos = nxt
+                continue
+            col = pos - line_start + 1
+            if kind == "NL":
+                nl_line, nl_col = line, col
+                line += value.count("\n")
+                line_start = pos + value.rfind("\n") + 1
+                pos = nxt
+                if opened:
+                    continue
+                tok = Tok("_NL", value, nl_line, nl_col, line, nxt - line_start + 1, m.start(), nxt)
+                yield tok
+                indent_str = value[value.rfind("\n") + 1 :]
+                indent = indent_str.count(" ") + indent_str.count("\t") * 8
+                if indent > levels[-1]:
+                    levels.append(indent)
+                    if len(levels) > MAX_INDENT_DEPTH:
+                        raise _Abort(R.NestingTooDeep(_after_nl(tok), limit=MAX_INDENT_DEPTH, what="nested blocks"))
+                    yield Tok("_INDENT", indent_str, *_borrow(tok))
+                else:
+                    while indent < levels[-1]:
+                        levels.pop()
+                        yield Tok("_DEDENT", indent_str, *_borrow(tok))
+                    if indent != levels[-1]:
+                        raise _Abort(R.BadIndentation(
+                            _after_nl(tok),
+                            detail=f"this line is indented {indent} columns, which matches no enclosing block",
+                        ))
+                continue
+            acc = states[stack[-1]]
+            if kind == "WORD":
+                typ = keywords.get(value)
+                if typ is None or typ not in acc:
+                    if typ is None or "NAME" in acc or "FUNC" in acc:
+                        typ = "FUNC" if nxt < end and text[nxt] == "(" and "FUNC" in acc else "NAME"
+            elif kind == "PUNCT":
+                typ = punct[value]
+            elif kind == "NUMBER":
+                typ = "INT" if "INT" in acc and "NUMBER" not in acc and value.isdigit() else "NUMBER"
+            else:
+                typ = kind
+            tok = Tok(typ, value, line, col, line, col + len(value), pos, nxt)
+            if typ in _OPEN:
+                opened.append(tok)
+                if len(opened) > MAX_PAREN_DEPTH:
+                    raise _Abort(R.NestingTooDeep(_tok_span(tok), limit=MAX_PAREN_DEPTH, what="open brackets"))
+            elif typ in _CLOSE:
+                if opened and _OPEN[opened[-1].type] == typ:
+                    opened.pop()
+                # a stray or mismatched bracket is left to the parser to reject
+            self.last_real = tok
+            pos = nxt
+            yield tok
+        while len(levels) > 1:
+            levels.pop()
+            yield Tok("_DEDENT", "", None, None, None, None, None, None)
+
+
+def _borrow(tok: Tok):
+    return tok.line, tok.column, tok.end_line, tok.end_column, tok.start_pos, tok.end_pos
+
+
+def _tok_span(t: Tok) -> ir.Span:
+    return ir.Span(t.line, t.column, t.end_line, t.end_column)
+
+
+def _after_nl(tok: Tok) -> ir.Span:
+    """The span of the first character after a newline token (the next line's first token)."""
+    line, col = tok.end_line, tok.end_column
+    return ir.Span(line, col, line, col + 1)
+
+
+# --------------------------------------------------------------------------- lowering
+
+
+def _unescape(s: str) -> str:
+    body = s[1:-1]
+    if "\\" not in body:
+        return body
+    out = []
+    i = 0
+    n = len(body)
+    while i < n:
+        c = body[i]
+        if c == "\\" and i + 1 < n:
+            nxt = body[i + 1]
+            out.append({"n": "\n", "t": "\t", "r": "\r"}.get(nxt, nxt))
+            i += 2
+        else:
+            out.append(c)
+            i += 1
+    return "".join(out)
+
+
+def _superscript_value(s: str) -> int:
+    neg = s.startswith("⁻")
+    v = 0
+    for c in s[1:] if neg else s:
+        v = v * 10 + _SUPERSCRIPT_DIGITS[c]
+    return -v if neg else v
+
+
+class _Lower(Transformer):
+    """Inline LALR callbacks: parse-tree rule -> IR node (children are tokens or IR)."""
+
+    def __init__(self):
+        super().__init__(visit_tokens=False)
+        self.diags: list[Diagnostic] = []
+        self.depth: dict[int, int] = {}
+
+    # ----------------------------------------------------------------- span helpers
+
+    def _tspan(self, t: Tok) -> ir.Span:
+        return ir.Span(t.line, t.column, t.end_line, t.end_column)
+
+    def _start(self, x):
+        if isinstance(x, Tok):
+            return x.line, x.column
+        if isinstance(x, tuple):
+            return self._start(x[0])
+        return x.span.line, x.span.col
+
+    def _end(self, x):
+        if isinstance(x, Tok):
+            return x.end_line, x.end_column
+        if isinstance(x, tuple):
+            return self._end(x[-1])
+        return x.span.end_line, x.span.end_col
+
+    def _cover(self, first, last) -> ir.Span:
+        a = self._start(first)
+        b = self._end(last)
+        return ir.Span(a[0], a[1], b[0], b[1])
+
+    def _last(self, children):
+        """The last child that is real source text (not a placeholder, newline or dedent)."""
+        for c in reversed(children):
+            if c is None:
+                continue
+            if isinstance(c, Tok):
+                if c.type in ("_NL", "_INDENT", "_DEDENT"):
+                    continue
+            elif isinstance(c, tuple) and not c:
+                continue
+            return c
+        return children[0]
+
+    def _item_span(self, children) -> ir.Span:
+        return self._cover(children[0], self._last(children))
+
+    def _expr(self, node: ir.Expr, *kids) -> ir.Expr:
+        d = self.depth
+        depth = 1
+        for k in kids:
+            kd = d.get(id(k), 1)
+            if kd >= depth:
+                depth = kd + 1
+        if depth > 1:
+            if depth > MAX_EXPR_DEPTH:
+                raise _Abort(R.NestingTooDeep(node.span, limit=MAX_EXPR_DEPTH, what="expression levels"))
+            d[id(node)] = depth
+        return node
+
+    def _report(self, diag: Diagnostic) -> None:
+        self.diags.append(diag)
+
+    # ----------------------------------------------------------------- start
+
+    def start(self, c):
+        return [x for x in c if not isinstance(x, Tok)]
+
+    def expr_start(self, c):
+        return next(x for x in c if not isinstance(x, Tok))
+
+    # ----------------------------------------------------------------- numbers, units
+
+    def _number(self, tok: Tok):
+        s = tok.value
+        try:
+            if "." in s or "e" in s or "E" in s:
+                v = float(s)
+                if v == float("inf"):
+                    raise OverflowError
+                return v
+            return int(s)
+        except (OverflowError, ValueError):
+            self._report(R.InvalidNumber(self._tspan(tok), message=f"the number {s[:30]} is out of range"))
+            return 0
+
+    def number(self, c):
+        tok, unit = c
+        node = ir.Num(self._number(tok), unit, span=self._cover(tok, unit or tok))
+        return node
+
+    def uexpval(self, c):
+        toks = [t.value for t in c]
+        neg = "-" in toks
+        ints = [int(t) for t in toks if t.isdigit()]
+        if len(ints) == 2:
+            if ints[1] == 0:
+                self._report(R.InvalidNumber(self._cover(c[0], c[-1]), message="a unit exponent's denominator is zero"))
+                return Fraction(0)
+            f = Fraction(ints[0], ints[1])
+        else:
+            f = Fraction(ints[0])
+        return -f if neg else f
+
+    def uexp(self, c):
+        if len(c) == 1:  # SUPERSCRIPT
+            return Fraction(_superscript_value(c[0].value))
+        return c[1]
+
+    def ufactor(self, c):
+        name, exp = c
+        return ((name.value, Fraction(1) if exp is None else exp),)
+
+    def ugroup(self, c):
+        # "(" ufactor ufactor_op* ")" [uexp]
+        exp = c[-1]
+        terms = []
+        for part in c[1:-2]:
+            terms.extend(part)
+        if exp is not None:
+            terms = [(n, e * exp) for n, e in terms]
+        return tuple(terms)
+
+    def ufactor_op(self, c):
+        if len(c) == 1:
+            return c[0]
+        if c[0].value == "/":
+            return tuple((n, -e) for n, e in c[1])
+        return c[1]
+
+    def _unit(self, c, scale, parts):
+        terms = []
+        for p in parts:
+            terms.extend(p)
+        return ir.Unit(tuple(terms), scale, span=self._cover(c[0], c[-1]))
+
+    def unit(self, c):
+        return self._unit(c, 1.0, c[1:-1])
+
+    def unit_scaled(self, c):
+        return self._unit(c, self._number(c[1]), c[2:-1])
+
+    def typespec(self, c):
+        kind = precision = unit = None
+        for x in c:
+            if isinstance(x, ir.Unit):
+                unit = x
+            elif isinstance(x, Tok):
+                if x.type in ("SCALAR", "VECTOR", "INTEGER"):
+                    kind = x.value
+                else:
+                    precision = x.value
+        real = [x for x in c if x is not None]
+        return ir.TypeSpec(kind, precision, unit, span=self._cover(real[0], real[-1]))
+
+    # ----------------------------------------------------------------- expressions
+
+    def name(self, c):
+        return ir.Name(c[0].value, span=self._tspan(c[0]))
+
+    def paren(self, c):
+        inner = c[1]
+        # The node keeps its identity; its span grows to the parentheses so that an
+        # enclosing node's span starts and ends at the right character.
+        inner.span = self._cover(c[0], c[2])
+        return inner
+
+    def seq(self, c):
+        """Operands, prefix/infix operators and superscripts -> the expression tree.
+
+        Shunting-yard with an explicit operator stack (no recursion). Besides precedence it
+        enforces what the flat grammar cannot: ``not`` only where a boolean operand may
+        stand (``a * not b`` is an error), and comparisons do not chain.
+        """
+        if len(c) == 1:
+            return c[0]
+        operands: list = []
+        ops: list = []  # (prec, kind, op, token): kind "pre" or "in"
+        min_prec = 1  # the lowest precedence the next operand (or prefix op) may have
+        expect_operand = True
+        for x in c:
+            if expect_operand:
+                if type(x) is Tok:
+                    v = x.value
+                    prec = 4 if v == "not" else 8
+                    if prec < min_prec:
+                        raise _Abort(R.SyntaxError_(self._tspan(x), message=_misplaced_prefix(v, ops)))
+                    ops.append((prec, "pre", v, x))
+                    min_prec = prec
+                else:
+                    operands.append(x)
+                    expect_operand = False
+                continue
+            if type(x) is Tok:
+                typ = x.type
+                if typ == "SUPERSCRIPT":
+                    operands[-1] = self._superscript(operands[-1], x)
+                    continue
+                op = x.value
+                prec = _INFIX_PREC[op]
+                op = _UNICODE_CMP.get(op, _POW.get(op, op))
+            else:  # juxtaposition: implicit multiplication
+                prec = 7
+                op = None
+            while ops:
+                top = ops[-1][0]
+                if top > prec or (top == prec and prec != 9):
+                    if top == prec == 5:
+                        raise _Abort(R.SyntaxError_(
+                            self._tspan(x),
+                            message=f"comparisons do not chain: write (a {ops[-1][2]} b) and (b {op} c)",
+                        ))
+                    self._reduce_op(operands, ops.pop())
+                else:
+                    break
+            if op is None:
+                ops.append((7, "in", "*", None))
+                operands.append(x)
+                min_prec = 8
+            else:
+                ops.append((prec, "in", op, x))
+                min_prec = 8 if prec == 9 else prec + 1
+                expect_operand = True
+        while ops:
+            self._reduce_op(operands, ops.pop())
+        return operands[0]
+
+    def _reduce_op(self, operands, entry):
+        _prec, kind, op, tok = entry
+        if kind == "pre":
+            operand = operands.pop()
+            node = ir.Unary(op, operand, span=self._cover(tok, operand))
+            operands.append(self._expr(node, operand))
+        else:
+            right = operands.pop()
+            left = operands.pop()
+            node = ir.BinOp(op, left, right, span=self._cover(left, right))
+            operands.append(self._expr(node, left, right))
+
+    def _superscript(self, base, tok):
+        v = _superscript_value(tok.value)
+        sp = self._tspan(tok)
+        if v < 0:
+            # ⁻ covers the first character, the digits the rest
+            num = ir.Num(-v, span=ir.Span(sp.line, sp.col + 1, sp.end_line, sp.end_col))
+            exp: ir.Expr = ir.Unary("-", num, span=sp)
+        else:
+            exp = ir.Num(v, span=sp)
+        return self._expr(ir.BinOp("^", base, exp, span=self._cover(base, tok)), base)
+
+    def attr(self, c):
+        value, _dot, name = c
+        return self._expr(ir.Attr(value, name.value, span=self._cover(value, name)), value)
+
+    def args(self, c):
+        return tuple(x for x in c if not isinstance(x, Tok))
+
+    def call(self, c):
+        func, _lp, args, rp = c
+        args = args or ()
+        sp = self._cover(func, rp)
+        name = func.value
+        n = len(args)
+        node: ir.Expr
+        if name in ("dot", "cross") and n == 2:
+            node = ir.BinOp("·" if name == "dot" else "×", args[0], args[1], span=sp)
+        elif name in ("lap", "grad", "div") and n == 1:
+            node = ir.Diff(name, args[0], span=sp)
+        elif name == "diff" and n == 2 and isinstance(args[1], ir.Name) and args[1].id in _AXES:
+            node = ir.Diff("partial", args[0], args[1].id, span=sp)
+        else:
+            if name in ("lap", "grad", "div", "diff"):
+                want = "diff(U, x) with an axis x, y or z" if name == "diff" else f"{name}(U)"
+                self._report(R.MalformedOperator(sp, message=f"{name} is written {want}"))
+            node = ir.Call(name, args, span=sp)
+        return self._expr(node, *args)
+
+    def reduction(self, c):
+        func, _lp, expr, _for, var, _in, set_, rp = c
+        sp = self._cover(func, rp)
+        if func.value not in _REDUCTIONS:
+            self._report(R.UnknownReduction(self._tspan(func), func=func.value))
+            return self._expr(ir.Call(func.value, (expr,), span=sp), expr)
+        return self._expr(ir.Reduction(func.value, expr, var.value, set_.value, span=sp), expr)
+
+    def count(self, c):
+        func, _lp, var, _in, set_, rp = c
+        sp = self._cover(func, rp)
+        if func.value != "count":
+            self._report(R.UnknownReduction(self._tspan(func), func=func.value))
+        return ir.Reduction("count", None, var.value, set_.value, span=sp)
+
+    def _diff(self, op, c, axis=None):
+        operand = c[1]
+        return self._expr(ir.Diff(op, operand, axis, span=self._cover(c[0], c[-1])), operand)
+
+    def lap(self, c):
+        return self._diff("lap", c)
+
+    def grad(self, c):
+        return self._diff("grad", c)
+
+    def div(self, c):
+        return self._diff("div", c)
+
+    def partial(self, c):
+        axis = c[4]
+        if axis.value not in _AXES:
+            self._report(R.MalformedOperator(self._tspan(axis), message=f"∂/∂{axis.value}: the axis must be x, y or z"))
+        return self._diff("partial", c, axis.value)
+
+    def sqrt(self, c):
+        operand = c[1]
+        return self._expr(ir.Call("sqrt", (operand,), span=self._cover(c[0], operand)), operand)
+
+    def ifexp(self, c):
+        then, _if, cond, _else, orelse = c
+        return self._expr(ir.IfExp(cond, then, orelse, span=self._cover(then, orelse)), cond, then, orelse)
+
+    # ----------------------------------------------------------------- statements
+
+    def block(self, c):
+        return tuple(x for x in c if not isinstance(x, Tok))
+
+    def let(self, c):
+        # "let" NAME [":" typespec] "=" expr _NL
+        return ir.Let(c[1].value, c[3], c[5], span=self._item_span(c))
+
+    def attr_target(self, c):
+        value, _dot, name = c
+        if isinstance(value, Tok):
+            value = ir.Name(value.value, span=self._tspan(value))
+        return ir.Attr(value, name.value, span=self._cover(value, name))
+
+    def assign(self, c):
+        target, op, value = c[0], c[1], c[2]
+        if isinstance(target, Tok):
+            target = ir.Name(target.value, span=self._tspan(target))
+        return ir.Assign(target, op.value, value, span=self._item_span(c))
+
+    def if_stmt(self, c):
+        # "if" expr ":" _NL block elif_clause* [else_clause]
+        orelse: tuple = c[-1] or ()
+        for clause in reversed(c[5:-1]):
+            kw, cond, body = clause
+            end = orelse[-1] if orelse else body[-1]
+            orelse = (ir.If(cond, body, orelse, span=self._cover(kw, end)),)
+        body = c[4]
+        return ir.If(c[1], body, orelse, span=self._cover(c[0], orelse[-1] if orelse else body[-1]))
+
+    def elif_clause(self, c):
+        return (c[0], c[1], c[4])
+
+    def else_clause(self, c):
+        return c[3]
+
+    def foreach(self, c):
+        # "foreach" NAME "in" NAME ":" _NL block
+        return ir.Foreach(c[1].value, set=c[3].value, body=c[6], span=self._item_span(c))
+
+    def foreach_nb(self, c):
+        # "foreach" NAME "in" FUNC "(" NAME ["," NAME] ")" ":" _NL block
+        func = c[3]
+        if func.value != "neighbours":
+            self._report(R.MalformedOperator(
+                self._tspan(func), message=f"a loop over pairs is written neighbours(p) or neighbours(p, nlist), not {func.value}(...)"
+            ))
+        nlist = c[7].value if c[7] is not None else None
+        return ir.Foreach(c[1].value, neighbours_of=c[5].value, nlist=nlist, body=c[-1], span=self._item_span(c))
+
+    def integrate(self, c):
+        return ir.Integrate(c[0].value, c[1].value, c[4], span=self._item_span(c))
+
+    def every(self, c):
+        return ir.Every(c[1], c[5], span=self._item_span(c))
+
+    def print(self, c):
+        # "print" (NAME|FUNC) "(" [NAME ("," NAME)*] ")" "to" STRING _NL
+        props = tuple(t.value for t in c[3:-4] if t is not None and t.type == "NAME")
+        return ir.Print(c[1].value, props, _unescape(c[-2].value), span=self._item_span(c))
+
+    def output(self, c):
+        cols = tuple(x for x in c if isinstance(x, ir.Column))
+        return ir.Output(_unescape(c[1].value), cols, span=self._item_span(c))
+
+    def column(self, c):
+        return ir.Column(c[0].value, c[2], span=self._item_span(c))
+
+    def equation(self, c):
+        # "∂" NAME "/" "∂" NAME "=" expr _NL
+        if c[4].value != "t":
+            self._report(R.MalformedEquation(self._cover(c[0], c[4]), written=f"∂{c[1].value}/∂{c[4].value}"))
+        return ir.Equation(c[1].value, c[6], span=self._item_span(c))
+
+    def equation_ascii(self, c):
+        # FUNC "(" NAME ")" "/" NAME "=" expr _NL
+        if c[0].value != "d" or c[5].value != "dt":
+            self._report(R.MalformedEquation(
+                self._cover(c[0], c[5]), written=f"{c[0].value}({c[2].value})/{c[5].value}"
+            ))
+        return ir.Equation(c[2].value, c[7], span=self._item_span(c))
+
+    # ----------------------------------------------------------------- declarations
+
+    def module(self, c):
+        doc = _unescape(c[2].value) if c[2] is not None else None
+        return ir.ModuleDecl(c[1].value, doc, span=self._item_span(c))
+
+    def unit_def(self, c):
+        # "unit" NAME "=" NUMBER [unit] _NL
+        num = ir.Num(self._number(c[3]), c[4], span=self._cover(c[3], c[4] or c[3]))
+        return ir.UnitDef(c[1].value, num, span=self._item_span(c))
+
+    def param(self, c):
+        # "param" NAME [":" typespec] ["=" expr] [STRING] _NL
+        doc = _unescape(c[6].value) if c[6] is not None else None
+        return ir.Param(c[1].value, c[3], c[5], doc, span=self._item_span(c))
+
+    def intervals(self, c):
+        return tuple(x for x in c if isinstance(x, ir.Interval))
+
+    def interval(self, c):
+        return ir.Interval(c[1], c[3], span=self._cover(c[0], c[4]))
+
+    def domain(self, c):
+        # "domain" NAME "=" intervals [unit] [boundary] _NL
+        axes = c[3]
+        bc = c[5].value if c[5] is not None else None
+        return ir.Domain(c[1].value, axes, c[4], (bc,) * len(axes), span=self._item_span(c))
+
+    def domain_block(self, c):
+        # "domain" NAME "=" intervals [unit] ":" _NL _INDENT axis_bc+ _DEDENT
+        axes = c[3]
+        bcs: list[str | None] = [None] * len(axes)
+        seen = set()
+        for name_tok, bc_tok in (x for x in c[8:] if isinstance(x, tuple)):
+            axis = name_tok.value
+            sp = self._tspan(name_tok)
+            if axis not in _AXES[: len(axes)]:
+                have = ", ".join(_AXES[: len(axes)])
+                self._report(R.BadBoundaryAxis(sp, message=f"the domain has the axes {have}; there is no axis {axis}"))
+            elif axis in seen:
+                self._report(R.BadBoundaryAxis(sp, message=f"the boundary of axis {axis} is given twice"))
+            else:
+                seen.add(axis)
+                bcs[_AXES.index(axis)] = bc_tok.value
+        return ir.Domain(c[1].value, axes, c[4], tuple(bcs), span=self._item_span(c))
+
+    def axis_bc(self, c):
+        return (c[0], c[2])
+
+    def pdoc(self, c):
+        for t in c:
+            if t.type == "STRING":
+                return _unescape(t.value)
+        return None
+
+    def prop_block(self, c):
+        return tuple(x for x in c if isinstance(x, ir.Property))
+
+    def prop(self, c):
+        # NAME ":" typespec ["=" expr] [STRING] _NL
+        doc = _unescape(c[5].value) if c[5] is not None else None
+        return ir.Property(c[0].value, c[2], c[4], doc, span=self._item_span(c))
+
+    def layouts(self, c):
+        return tuple(x for x in c if isinstance(x, ir.Layout))
+
+    def grid(self, c):
+        return ir.Layout("grid", c[2], span=self._cover(c[0], c[3]))
+
+    def lattice(self, c):
+        return ir.Layout("lattice", (c[4],), lattice=c[2].value, span=self._cover(c[0], c[5]))
+
+    def box(self, c):
+        # "box" "(" intervals [unit] "," expr ")"
+        axes, unit = c[2], c[3]
+        region = ir.Region(axes, unit, span=self._cover(axes[0], unit or axes[-1]))
+        return ir.Layout("box", (c[5],), region=region, span=self._cover(c[0], c[6]))
+
+    def particles(self, c):
+        # "particles" NAME "on" layouts "in" NAME [IMMOBILE] pdoc _NL [prop_block]
+        props = c[9] or ()
+        return ir.ParticleSet(
+            c[1].value, c[3], c[5].value, c[6] is not None, props, c[7], span=self._item_span(c)
+        )
+
+    def neighbours(self, c):
+        # "neighbours" NAME "of" NAME ("," NAME)* "cutoff" expr ["skin" expr] _NL
+        i = next(k for k, t in enumerate(c) if isinstance(t, Tok) and t.type == "CUTOFF")
+        sets = tuple(t.value for t in c[3:i] if t.type == "NAME")
+        return ir.Neighbours(c[1].value, sets, c[i + 1], c[i + 3], span=self._item_span(c))
+
+    def contact(self, c):
+        # "contact" NAME ":" typespec ["=" expr] "on" NAME [STRING] _NL
+        doc = _unescape(c[8].value) if c[8] is not None else None
+        return ir.Contact(c[1].value, c[3], c[5], c[7].value, doc=doc, span=self._item_span(c))
+
+    def extern_param(self, c):
+        return ir.ExternParam(c[0].value, c[2], span=self._cover(c[0], c[2]))
+
+    def extern(self, c):
+        params = tuple(x for x in c if isinstance(x, ir.ExternParam))
+        result = next(x for x in c if isinstance(x, ir.TypeSpec))
+        return ir.Extern(c[1].value, params, result, _unescape(c[-2].value), span=self._item_span(c))
+
+    def init(self, c):
+        return ir.Init(c[3], span=self._item_span(c))
+
+    def timeloop_for(self, c):
+        return ir.Timeloop(c[2], steps=c[4], body=c[7], span=self._item_span(c))
+
+    def timeloop_until(self, c):
+        return ir.Timeloop(c[2], until=c[4], body=c[7], span=self._item_span(c))
+
+
+# --------------------------------------------------------------------------- the parser
+
+
+def _cache_file() -> str | None:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    d = os.path.join(base, "ppme")
+    try:
+        os.makedirs(d, exist_ok=True)
+        if not os.access(d, os.W_OK):
+            return None
+    except OSError:
+        return None
+    # lark checks the grammar's hash stored in the file, so a stale cache is rebuilt
+    return os.path.join(d, "ppme-grammar.lark-cache")
+
+
+_lock = threading.RLock()
+_state: dict = {}
+
+
+def _get():
+    """The lark parser, built once per process (from the on-disk cache when possible)."""
+    st = _state
+    if st:
+        return st
+    lower = _Lower()
+    grammar = GRAMMAR_PATH.read_text(encoding="utf-8")
+    opts = dict(
+        parser="lalr",
+        lexer=PpmeLexer,
+        transformer=lower,
+        keep_all_tokens=True,
+        maybe_placeholders=True,
+        start=["start", "expr_start"],
+    )
+    cache = _cache_file()
+    try:
+        lark = Lark(grammar, cache=cache or False, **opts)
+    except Exception:  # an unwritable or corrupt cache: build in memory
+        lark = Lark(grammar, **opts)
+    terms = {t.name: t for t in lark.terminals}
+    lexer = lark.parser.lexer
+    st.update(lark=lark, lower=lower, lexer=lexer, terms=terms)
+    return st
+
+
+# names lark gives to terminals, in words for error messages
+_TERMINAL_WORDS = {
+    "NAME": "a name",
+    "FUNC": "a function call",
+    "NUMBER": "a number",
+    "INT": "an integer",
+    "STRING": "a string",
+    "SUPERSCRIPT": "a superscript exponent",
+    "_NL": "end of line",
+    "_INDENT": "an indented block",
+    "_DEDENT": "end of block",
+    "$END": "end of input",
+}
+_EXPR_START = {"NAME", "FUNC", "NUMBER", "LPAR", "MINUS", "PLUS", "NOT"}
+_DECL_START = {"MODULE", "UNIT", "PARAM", "DOMAIN", "PARTICLES", "NEIGHBOURS", "CONTACT", "EXTERN", "INIT", "TIMELOOP"}
+
+
+def _word(name: str, terms) -> str:
+    if name in _TERMINAL_WORDS:
+        return _TERMINAL_WORDS[name]
+    t = terms.get(name)
+    if t is not None and isinstance(t.pattern, PatternStr):
+        return f"'{t.pattern.value}'"
+    return name.lower()
+
+
+def _expected_words(expected, terms) -> str:
+    exp = set(expected)
+    words = []
+    if exp & _DECL_START == _DECL_START:
+        exp -= _DECL_START
+        words.append("a declaration (module, unit, param, domain, particles, neighbours, contact, extern, init, timeloop)")
+    if {"NAME", "NUMBER", "LPAR"} <= exp:
+        # every token that can start an expression
+        exp = {e for e in exp if e not in _EXPR_START and not _starts_expr(e, terms)}
+        words.append("an expression")
+    words.extend(sorted(_word(e, terms) for e in exp))
+    if len(words) > 8:
+        words = words[:8] + ["..."]
+    if len(words) == 1:
+        return words[0]
+    return "one of " + ", ".join(words)
+
+
+def _starts_expr(name: str, terms) -> bool:
+    t = terms.get(name)
+    return t is not None and isinstance(t.pattern, PatternStr) and t.pattern.value in ("∇²", "∇·", "∇", "∂", "√")
+
+
+def _describe(tok) -> str:
+    typ = tok.type
+    if typ == "$END":
+        return "end of input"
+    if typ == "_NL":
+        return "end of line"
+    if typ == "_INDENT":
+        return "indentation"
+    if typ == "_DEDENT":
+        return "end of block"
+    v = tok.value
+    if len(v) > 30:
+        v = v[:27] + "..."
+    if typ in ("NAME", "FUNC"):
+        return f"name '{v}'"
+    if typ == "NUMBER":
+        return f"number {v}"
+    if typ == "STRING":
+        return f"string {v}"
+    return f"'{v}'"
+
+
+class _ItemResult:
+    __slots__ = ("decls", "diags")
+
+    def __init__(self, decls, diags):
+        self.decls = decls
+        self.diags = diags
+
+
+def _run(text: str, line0: int, start: str, is_last: bool):
+    """Parse one piece of text (the whole file, one item, or an expression) whose first
+    line is line ``line0 + 1`` of the file."""
+    st = _get()
+    lark, lower, lexer = st["lark"], st["lower"], st["lexer"]
+    lower.diags = []
+    lower.depth = {}
+    lexer.line0 = line0
+    try:
+        result = lark.parse(text, start=start)
+        return result, lower.diags
+    except _Abort as e:
+        return None, lower.diags + [e.diag]
+    except UnexpectedInput as e:
+        return None, lower.diags + [_syntax_diag(e, line0, lexer, st["terms"], is_last)]
+    finally:
+        lower.depth = {}
+
+
+def _end_span(line0: int, lexer: PpmeLexer) -> ir.Span:
+    """Where "end of input" is: just after the last token."""
+    t = lexer.last_real
+    if t is not None:
+        line, col = t.end_line, t.end_column
+    else:
+        line, col = line0 + 1, 1
+    return ir.Span(line, col, line, col)
+
+
+def _syntax_diag(e: UnexpectedInput, line0, lexer, terms, is_last) -> Diagnostic:
+    if not isinstance(e, UnexpectedToken):  # the lexer reports bad characters itself
+        line, col = (e.line or 1), (e.column or 1)
+        return R.SyntaxError_(ir.Span(line, col, line, col + 1), message=str(e).split("\n")[0])
+    tok = e.token
+    expected = _expected_words(e.expected, terms)
+    if tok.type == "$END" or (tok.type == "_DEDENT" and tok.line is None):
+        if lexer.open_stack:
+            opener = lexer.open_stack[-1]
+            closer = "]" if opener.type == "LSQB" else ")"
+            return R.UnclosedBracket(_tok_span(opener), bracket=opener.value, closer=closer)
+        sp = _end_span(line0, lexer)
+        if is_last:
+            return R.UnexpectedEOF(sp, expected=expected)
+        return R.SyntaxError_(sp, message=f"the item ends here, incomplete; expected {expected}")
+    if tok.type in ("_INDENT", "_DEDENT"):
+        sp = _after_nl(tok)
+        if tok.type == "_INDENT":
+            return R.BadIndentation(sp, detail=f"unexpected indentation; expected {expected}")
+        if "_INDENT" in e.expected:
+            return R.BadIndentation(sp, detail="expected an indented block")
+        return R.SyntaxError_(sp, message=f"unexpected end of block; expected {expected}")
+    if tok.type == "_NL":
+        sp = ir.Span(tok.line, tok.column, tok.line, tok.column + 1)
+        if e.expected == {"_INDENT"}:
+            return R.BadIndentation(sp, detail="expected an indented block")
+        return R.SyntaxError_(sp, message=f"unexpected end of line; expected {expected}")
+    return R.SyntaxError_(_tok_span(tok), message=f"unexpected {_describe(tok)}; expected {expected}")
+
+
+def _items(lines: list[str]):
+    """(first line index, last line index + 1) of each top-level item: an item starts at a
+    line whose first character is not blank and not a comment."""
+    starts = [i for i, ln in enumerate(lines) if ln and ln[0] not in " \t\f\r#"]
+    # code before the first item (an indented line at the top of the file) is its own piece
+    first = starts[0] if starts else len(lines)
+    for i in range(first):
+        s = lines[i].strip(" \t\f\r")
+        if s and not s.startswith("#"):
+            starts.insert(0, i)
+            break
+    return [(a, starts[k + 1] if k + 1 < len(starts) else len(lines)) for k, a in enumerate(starts)]
+
+
+def parse(text: str) -> tuple[ir.Program | None, list[Diagnostic]]:
+    """Parse a whole program. Never raises on bad input."""
+    with _lock:
+        return _parse_locked(text)
+
+
+def _parse_locked(text: str):
+    src = text if text.endswith("\n") else text + "\n"
+    try:
+        decls, diags = _run(src, 0, "start", True)
+    except RecursionError:  # pragma: no cover - the parser does not recurse; belt and braces
+        decls, diags = None, []
+    if decls is not None:
+        prog = ir.Program(tuple(decls), span=_program_span(text))
+        return prog, diags
+    # Error recovery: parse each top-level item on its own.
+    lines = text.split("\n")
+    pieces = _items(lines)
+    all_decls = []
+    all_diags: list[Diagnostic] = []
+    for k, (a, b) in enumerate(pieces):
+        chunk_lines = lines[a:b]
+        if chunk_lines and chunk_lines[0][:1] in (" ", "\t", "\f"):
+            ln = chunk_lines[0]
+            col = len(ln) - len(ln.lstrip(" \t\f")) + 1
+            all_diags.append(R.BadIndentation(ir.Span(a + 1, col, a + 1, col + 1), detail="unexpected indentation at the top level"))
+            continue
+        chunk = "\n".join(chunk_lines) + "\n"
+        try:
+            decls, diags = _run(chunk, a, "start", k == len(pieces) - 1)
+        except RecursionError:  # pragma: no cover
+            decls, diags = None, []
+        all_diags.extend(diags)
+        if decls:
+            all_decls.extend(decls)
+    prog = ir.Program(tuple(all_decls), span=_program_span(text))
+    prog.ann["parse_errors"] = sum(1 for d in all_diags if d.severity == "error")
+    return prog, all_diags
+
+
+def _program_span(text: str) -> ir.Span:
+    lines = text.split("\n")
+    return ir.Span(1, 1, len(lines), len(lines[-1]) + 1)
+
+
+def parse_expr(text: str) -> tuple[ir.Expr | None, list[Diagnostic]]:
+    """Parse a single expression (one line, or several inside brackets)."""
+    with _lock:
+        src = text if text.endswith("\n") else text + "\n"
+        try:
+            expr, diags = _run(src, 0, "expr_start", True)
+        except RecursionError:  # pragma: no cover
+            return None, []
+        return expr, diags

@@ -1,0 +1,275 @@
+"""Cell lists and Verlet lists (with skin) over one or several particle sets.
+
+A ``NeighbourList`` is a set of *blocks*, one per (source set, target set) pair: block
+``(s, t)`` lists, for every owned particle i of s, the slots j of t (owned or ghost) with
+``|pos_i - pos_j| < cutoff + skin`` at the last build, as CSR arrays ``start`` (n_local + 1)
+and ``index``. Generated code loops ``for k in range(start[i], start[i+1]): j = index[k]``
+and runs the loop body once per block with the target set's arrays, so one list can span
+sets (DEM grains see grains and immobile wall grains) without a per-pair branch.
+
+Half lists (``half=True``) apply Newton's third law within a set: an owned-owned pair
+appears once, in the list of the particle with the smaller id (an id rule, not a slot rule,
+so a pair keeps its orientation across reordering and its contact state needs no flipping).
+A pair with a ghost always appears in the owned particle's list, and the ghost is never
+written back ("newton off" across the ghost boundary, like LAMMPS ``newton off``): each side
+of a periodic or rank boundary computes the pair for its own particle. Kernels may still
+add the reaction to a ghost slot; ghost slots are scratch and are overwritten at the next
+ghost update.
+
+Periodic axes need no minimum image: periodic images are ghosts. Positions are binned on a
+grid of cells of side >= cutoff + skin covering the domain plus the ghost margin; positions
+outside are clamped into the border cells (clamping is monotone, so neighbours stay within
+one cell of each other).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .particles import ParticleSet
+
+# guard against absurd cell counts (tiny cutoffs in a large box)
+_MAX_CELLS_PER_PARTICLE = 4
+
+
+@dataclass
+class Block:
+    source: str
+    target: str
+    start: np.ndarray  # int64 (n_source_local + 1)
+    index: np.ndarray  # int32 (nnz,): target slots
+    half: bool  # Newton's third law inside this block (source is target)
+
+    @property
+    def nnz(self) -> int:
+        return int(self.start[-1]) if self.start.size else 0
+
+
+class CellGrid:
+    """Cell geometry over a region; ``bin(pos, n)`` sorts slots by cell (counting sort)."""
+
+    def __init__(self, lo, hi, cell_size: float, n_particles: int, reach: int = 2):
+        """Cells of side >= cell_size / reach; a search visits ``reach`` cells each way
+        (reach 2 scans 2.2x less volume than 27 cells of full size, as LAMMPS's half bins)."""
+        lo = np.asarray(lo, np.float64)
+        hi = np.asarray(hi, np.float64)
+        dim = lo.size
+        ext = hi - lo
+        nc = np.maximum(1, np.floor(ext / cell_size * reach * (1 - 1e-12)).astype(np.int64))
+        limit = max(27, _MAX_CELLS_PER_PARTICLE * max(n_particles, 1))
+        while np.prod(nc) > limit and reach > 1:
+            reach -= 1
+            nc = np.maximum(1, np.floor(ext / cell_size * reach * (1 - 1e-12)).astype(np.int64))
+        while np.prod(nc) > limit:
+            nc = np.maximum(1, nc // 2)
+        self.reach = int(reach)
+        self.lo = np.zeros(3)
+        self.lo[:dim] = lo
+        self.nc = np.ones(3, dtype=np.int64)
+        self.nc[:dim] = nc
+        self.inv_cs = np.zeros(3)
+        self.inv_cs[:dim] = nc / ext
+        self.n_cells = int(np.prod(self.nc))
+
+    def bin(self, pos: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cell of each slot, cell start offsets, slots ordered by cell)."""
+        cell = np.empty(n, np.int64)
+        start = np.zeros(self.n_cells + 1, np.int64)
+        order = np.empty(n, np.int64)
+        _bin(pos, n, self.lo, self.inv_cs, self.nc, cell, start, order)
+        return cell, start, order
+
+
+class NeighbourList:
+    """Verlet list with skin over ``sources`` x ``targets`` (see the module docstring)."""
+
+    def __init__(self, name: str, sources: list[str], targets: list[str], cutoff: float,
+                 skin: float = 0.0, half: bool = False):
+        if cutoff <= 0 or skin < 0:
+            raise ValueError(f"neighbour list {name!r}: cutoff must be > 0 and skin >= 0")
+        self.name = name
+        self.sources = list(sources)
+        self.targets = list(targets)
+        self.cutoff = float(cutoff)
+        self.skin = float(skin)
+        self.half = bool(half)
+        self.blocks: dict[tuple[str, str], Block] = {}
+        self.builds = 0
+        self._capacity: dict[tuple[str, str], int] = {}
+
+    @property
+    def range(self) -> float:
+        return self.cutoff + self.skin
+
+    def block(self, source: str, target: str) -> Block:
+        return self.blocks[(source, target)]
+
+    def build(self, sets: dict[str, ParticleSet], grid: CellGrid) -> None:
+        binned = {}
+        for t in self.targets:
+            ts = sets[t]
+            _, cstart, corder = grid.bin(ts.arrays["pos"], ts.n_total)
+            binned[t] = (cstart, ts.arrays["pos"][corder], ts.arrays["id"][corder], corder)
+        r2 = self.range**2
+        for s in self.sources:
+            ss = sets[s]
+            for t in self.targets:
+                ts = sets[t]
+                cstart, cpos, cid, cslot = binned[t]
+                same = s == t
+                half = self.half and same
+                key = (s, t)
+                cap = self._capacity.get(key, max(64, 32 * ss.n_local))
+                start = np.empty(ss.n_local + 1, np.int64)
+                old = self.blocks.pop(key, None)  # free the old list before the new one
+                del old
+                while True:
+                    index = np.empty(cap, np.int32)  # slots < 2**31: half the bytes of int64
+                    nnz = _search(ss.arrays["pos"], ss.arrays["id"], ss.n_local,
+                                  cpos, cid, cslot, ts.n_local, cstart,
+                                  grid.lo, grid.inv_cs, grid.nc, grid.reach, r2, same, half,
+                                  start, index)
+                    if nnz <= cap:
+                        break
+                    cap = int(nnz * 1.1) + 16
+                # keep the buffer (at most ~10 % slack) rather than copying it: lower peak memory
+                self._capacity[key] = int(nnz * 1.1) + 16
+                self.blocks[key] = Block(s, t, start, index[:nnz], half)
+        self.builds += 1
+
+    def pairs(self, sets: dict[str, ParticleSet], source: str, target: str) -> tuple[np.ndarray, np.ndarray]:
+        """(id of i, id of j) per entry of a block, for tests and contact remapping."""
+        b = self.blocks[(source, target)]
+        rows = np.repeat(np.arange(b.start.size - 1), np.diff(b.start))
+        return sets[source].arrays["id"][rows], sets[target].arrays["id"][b.index]
+
+
+@njit(cache=True)
+def _cell_coord(x, lo, inv_cs, nc):
+    c = int(np.floor((x - lo) * inv_cs))
+    if c < 0:
+        c = 0
+    elif c >= nc:
+        c = nc - 1
+    return c
+
+
+@njit(cache=True)
+def _bin(pos, n, lo, inv_cs, nc, cell, start, order):
+    dim = pos.shape[1]
+    for i in range(n):
+        c0 = _cell_coord(pos[i, 0], lo[0], inv_cs[0], nc[0])
+        c1 = _cell_coord(pos[i, 1], lo[1], inv_cs[1], nc[1]) if dim > 1 else 0
+        c2 = _cell_coord(pos[i, 2], lo[2], inv_cs[2], nc[2]) if dim > 2 else 0
+        c = (c0 * nc[1] + c1) * nc[2] + c2
+        cell[i] = c
+        start[c + 1] += 1
+    for c in range(start.size - 1):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    for i in range(n):
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+
+
+@njit(cache=True)
+def _search(spos, sid, ns, cpos, cid, cslot, nt_local, cstart, lo, inv_cs, nc, reach, r2,
+            same, half, start, index):
+    """Candidates come from the target set copied in cell order (``cpos``), so the inner
+    loop streams memory; the three cells along the last axis are one contiguous range."""
+    dim = spos.shape[1]
+    cap = index.size
+    k = 0
+    for i in range(ns):
+        start[i] = k
+        x0 = spos[i, 0]
+        x1 = spos[i, 1] if dim > 1 else 0.0
+        x2 = spos[i, 2] if dim > 2 else 0.0
+        idi = sid[i]
+        c0 = _cell_coord(x0, lo[0], inv_cs[0], nc[0])
+        c1 = _cell_coord(x1, lo[1], inv_cs[1], nc[1]) if dim > 1 else 0
+        c2 = _cell_coord(x2, lo[2], inv_cs[2], nc[2]) if dim > 2 else 0
+        z_lo = max(c2 - reach, 0)
+        z_hi = min(c2 + reach, nc[2] - 1)
+        for a in range(max(c0 - reach, 0), min(c0 + reach + 1, nc[0])):
+            for b in range(max(c1 - reach, 0), min(c1 + reach + 1, nc[1])):
+                row = (a * nc[1] + b) * nc[2]
+                m0 = cstart[row + z_lo]
+                m1 = cstart[row + z_hi + 1]
+                # acceptance is branch-free (bitwise, no short-circuit): about one candidate
+                # in four is kept and a mispredicted branch costs more than the test; when
+                # the column surely fits, the slot is written always and kept only if ok
+                if k + (m1 - m0) <= cap:
+                    for m in range(m0, m1):
+                        j = cslot[m]
+                        d = x0 - cpos[m, 0]
+                        d2 = d * d
+                        if dim > 1:
+                            d = x1 - cpos[m, 1]
+                            d2 += d * d
+                        if dim > 2:
+                            d = x2 - cpos[m, 2]
+                            d2 += d * d
+                        ok = d2 < r2
+                        if same:
+                            ok = ok & (j != i) & (not (half & (j < nt_local) & (idi > cid[m])))
+                        index[k] = j
+                        k += np.int64(ok)
+                else:
+                    for m in range(m0, m1):
+                        j = cslot[m]
+                        d = x0 - cpos[m, 0]
+                        d2 = d * d
+                        if dim > 1:
+                            d = x1 - cpos[m, 1]
+                            d2 += d * d
+                        if dim > 2:
+                            d = x2 - cpos[m, 2]
+                            d2 += d * d
+                        ok = d2 < r2
+                        if same:
+                            ok = ok & (j != i) & (not (half & (j < nt_local) & (idi > cid[m])))
+                        if ok and k < cap:
+                            index[k] = j
+                        k += np.int64(ok)
+    start[ns] = k
+    return k
+
+
+@njit(cache=True)
+def max_displacement2(pos, ref, n):
+    """Largest squared displacement of the first n slots since ``ref`` was taken."""
+    best = 0.0
+    for i in range(n):
+        d2 = 0.0
+        for a in range(pos.shape[1]):
+            d = pos[i, a] - ref[i, a]
+            d2 += d * d
+        if d2 > best:
+            best = d2
+    return best
+
+
+@njit(cache=True)
+def any_outside(pos, n, lo, hi, check):
+    """True when one of the first n positions is outside [lo, hi] on a checked axis."""
+    for i in range(n):
+        for a in range(pos.shape[1]):
+            if check[a] and (pos[i, a] < lo[a] or pos[i, a] > hi[a]):
+                return True
+    return False
+
+
+def brute_force_pairs(pos_i: np.ndarray, pos_j: np.ndarray, r: float, domain=None,
+                      same: bool = False) -> set[tuple[int, int]]:
+    """All (i, j) with minimum-image distance < r by O(N^2) search (reference for tests)."""
+    d = pos_i[:, None, :] - pos_j[None, :, :]
+    if domain is not None:
+        d = domain.minimum_image(d)
+    close = np.einsum("ijk,ijk->ij", d, d) < r * r
+    if same:
+        np.fill_diagonal(close, False)
+    return set(zip(*map(lambda a: a.tolist(), np.nonzero(close))))

@@ -1,0 +1,106 @@
+"""Cell and Verlet lists against an O(N²) minimum-image pair search."""
+
+import numpy as np
+import pytest
+
+from ppme_runtime import Domain, ParticleSet, PropSpec, Scene, brute_force_pairs
+
+
+def expected_entries(scene, s, t, r, half):
+    """The entries a list must hold, from brute force (ids)."""
+    ps, pt = scene[s], scene[t]
+    P, Q = ps.local("pos"), pt.local("pos")
+    ids, idt = ps.local("id"), pt.local("id")
+    pairs = brute_force_pairs(P, Q, r, scene.domain, same=(s == t))
+    out = set()
+    for i, j in pairs:
+        a, b = int(ids[i]), int(idt[j])
+        if half and s == t:
+            direct = np.linalg.norm(P[i] - Q[j]) < r
+            if direct:  # owned-owned: once, oriented by ids
+                out.add((min(a, b), max(a, b)))
+            else:  # through a periodic image: each side keeps its own
+                out.add((a, b))
+        else:
+            out.add((a, b))
+    return out
+
+
+def listed_entries(scene, nl, s, t):
+    idi, idj = nl.pairs(scene.sets, s, t)
+    got = list(zip(idi.tolist(), idj.tolist()))
+    assert len(got) == len(set(got)), "an entry is listed twice"
+    return set(got)
+
+
+def make_scene(boundaries, half, dim=3, n_a=400, n_b=150, seed=3):
+    rng = np.random.default_rng(seed)
+    hi = np.array([5.0, 6.0, 4.5])[:dim]
+    scene = Scene(Domain(np.zeros(dim), hi, boundaries))
+    scene.add_set(ParticleSet("a", dim, {"v": PropSpec("vector")}, rng.uniform(0, 1, (n_a, dim)) * hi))
+    scene.add_set(ParticleSet("b", dim, {}, rng.uniform(0, 1, (n_b, dim)) * hi, immobile=True,
+                              first_id=10_000))
+    nl = scene.neighbour_list("nb", ["a", "b"], cutoff=0.8, skin=0.25, half=half)
+    scene.setup()
+    return scene, nl
+
+
+@pytest.mark.parametrize("half", [False, True])
+@pytest.mark.parametrize("boundaries", ["periodic", ("periodic", "open", "periodic"),
+                                        ("wall", "open", "open")])
+def test_lists_match_brute_force_3d(boundaries, half):
+    scene, nl = make_scene(boundaries, half)
+    assert set(nl.blocks) == {("a", "a"), ("a", "b")}  # immobile b is a target only
+    for s, t in nl.blocks:
+        assert listed_entries(scene, nl, s, t) == expected_entries(scene, s, t, nl.range, half)
+
+
+def test_lists_match_brute_force_2d_periodic():
+    scene, nl = make_scene("periodic", half=True, dim=2, n_a=300, n_b=80)
+    for s, t in nl.blocks:
+        assert listed_entries(scene, nl, s, t) == expected_entries(scene, s, t, nl.range, True)
+
+
+def test_no_pair_is_missed_until_half_skin_displacement():
+    """Move every particle by just under skin/2 without a rebuild: every pair now within the
+    cut-off must already be listed (the Verlet criterion is sufficient)."""
+    scene, nl = make_scene("periodic", half=False)
+    a = scene["a"]
+    rng = np.random.default_rng(7)
+    d = rng.normal(size=(a.n_local, 3))
+    d *= (0.499 * nl.skin) / np.linalg.norm(d, axis=1)[:, None]
+    a.local("pos")[:] += d
+    assert not scene.needs_rebuild()
+    scene.update_ghosts("a", ("pos",))
+    listed = listed_entries(scene, nl, "a", "a")
+    now = expected_entries(scene, "a", "a", nl.cutoff, half=False)
+    assert now <= listed
+    # one particle further than skin/2 triggers a rebuild
+    a.local("pos")[0] += np.array([0.51 * nl.skin, 0, 0]) - d[0]
+    assert scene.needs_rebuild()
+
+
+def test_sort_by_cell_keeps_ids_and_values():
+    rng = np.random.default_rng(1)
+    scene = Scene(Domain([0, 0, 0], [4, 4, 4], "periodic"))
+    pos = rng.uniform(0, 4, (500, 3))
+    a = scene.add_set(ParticleSet("a", 3, {"v": PropSpec("vector")}, pos))
+    a.local("v")[:] = pos * 10  # a value tied to each particle
+    before = {int(i): p.copy() for i, p in zip(a.local("id"), pos)}
+    scene.neighbour_list("nb", ["a"], 0.5, 0.1)
+    scene.setup()
+    assert not np.array_equal(a.local("id"), np.arange(500))  # it did reorder
+    for i, p, v in zip(a.local("id"), a.local("pos"), a.local("v")):
+        np.testing.assert_array_equal(p, before[int(i)])
+        np.testing.assert_array_equal(v, before[int(i)] * 10)
+    # cell order: consecutive slots are mostly close in space
+    steps = np.linalg.norm(np.diff(a.local("pos"), axis=0), axis=1)
+    assert np.median(steps) < 0.5 * np.median(np.linalg.norm(np.diff(pos, axis=0), axis=1))
+
+
+def test_too_small_periodic_box_is_refused():
+    scene = Scene(Domain([0, 0, 0], [1, 1, 1], "periodic"))
+    scene.add_set(ParticleSet("a", 3, {}, np.random.default_rng(0).uniform(0, 1, (20, 3))))
+    scene.neighbour_list("nb", ["a"], 0.45, 0.1)
+    with pytest.raises(ValueError, match="shorter than twice"):
+        scene.setup()
