@@ -4,7 +4,8 @@
 
 Prints
   1. cold wall time of ``ppme-lint examples/dem_avalanche.ppme`` including interpreter
-     start-up: median (and min/max) of ``--runs`` fresh processes; target <= 0.3 s;
+     start-up: median (and min/max) of ``--runs`` fresh processes; target <= 0.3 s (with
+     compiled bytecode, as installed; also shown without it);
   2. lines per second on a generated ``--lines``-line program: in one process after
      start-up (the passes' own speed), and cold (one fresh ``ppme-lint`` process, start-up
      included); target >= 20,000 lines/s.
@@ -76,10 +77,22 @@ def generated_program(lines: int) -> str:
     return "\n".join(head + body) + "\n"
 
 
-def wall(cmd: list[str]) -> tuple[float, int, str]:
+def wall(cmd: list[str], env=None) -> tuple[float, int, str]:
     t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
     return time.perf_counter() - t0, p.returncode, p.stdout + p.stderr
+
+
+def cold_runs(cmd: list[str], runs: int, env) -> list[float] | None:
+    wall(cmd, env)  # warm the OS file cache (and write the .pyc files) once
+    times = []
+    for _ in range(runs):
+        t, rc, out = wall(cmd, env)
+        if rc not in (0, 1):
+            print(f"ppme-lint failed (exit {rc}):\n{out}", file=sys.stderr)
+            return None
+        times.append(t)
+    return times
 
 
 def main(argv=None) -> int:
@@ -89,18 +102,33 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cmd = ppme_lint()
 
-    wall(cmd + [str(EXAMPLE)])  # warm the OS file cache and the .pyc files once
-    times = []
-    for _ in range(args.runs):
-        t, rc, out = wall(cmd + [str(EXAMPLE)])
-        if rc not in (0, 1):
-            print(f"ppme-lint failed (exit {rc}):\n{out}", file=sys.stderr)
+    # An installed package has its bytecode compiled (pip does it), so the figure that
+    # counts is with .pyc files; they go to a temporary folder, not into the tree. Without
+    # them (PYTHONDONTWRITEBYTECODE=1, as in some sandboxes) every module is compiled anew.
+    pyc_dir = tempfile.mkdtemp(prefix="ppme-bench-pyc-")
+    with_pyc = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    with_pyc["PYTHONPYCACHEPREFIX"] = pyc_dir
+    no_pyc = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    no_pyc.pop("PYTHONPYCACHEPREFIX", None)
+    try:
+        return measure(args, cmd, with_pyc, no_pyc)
+    finally:
+        shutil.rmtree(pyc_dir, ignore_errors=True)
+
+
+def measure(args, cmd, with_pyc, no_pyc) -> int:
+    # The bare interpreter's start-up, for scale (a loaded machine slows everything).
+    bare = cold_runs([sys.executable, "-c", "pass"], args.runs, with_pyc)
+    print(f"python start-up alone: median {statistics.median(bare):.3f} s")
+    for label, env in (("with .pyc", with_pyc), ("without .pyc", no_pyc)):
+        times = cold_runs(cmd + [str(EXAMPLE)], args.runs, env)
+        if times is None:
             return 2
-        times.append(t)
-    med = statistics.median(times)
-    print(f"cold ppme-lint {EXAMPLE.relative_to(ROOT)}: median {med:.3f} s over {args.runs} runs "
-          f"(min {min(times):.3f}, max {max(times):.3f}); target <= {TARGET_COLD_S} s: "
-          f"{'ok' if med <= TARGET_COLD_S else 'MISSED'}")
+        med = statistics.median(times)
+        verdict = ("ok" if med <= TARGET_COLD_S else "MISSED") if env is with_pyc else "for information"
+        print(f"cold ppme-lint {EXAMPLE.relative_to(ROOT)} ({label}): median {med:.3f} s over "
+              f"{args.runs} runs (min {min(times):.3f}, max {max(times):.3f}); target <= "
+              f"{TARGET_COLD_S} s: {verdict}")
 
     source = generated_program(args.lines)
     n_lines = source.count("\n")
@@ -121,7 +149,7 @@ def main(argv=None) -> int:
         path = os.path.join(tmp, "generated.ppme")
         with open(path, "w", encoding="utf-8") as fh:
             fh.write(source)
-        t, rc, _ = wall(cmd + [path])
+        t, rc, _ = wall(cmd + [path], with_pyc)
     print(f"  cold process (start-up included): {t:.3f} s = {n_lines / t:,.0f} lines/s")
     return 0
 

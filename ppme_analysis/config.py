@@ -337,3 +337,63 @@ def per_file_ignores(path: str | os.PathLike, cfg: LintConfig) -> list[str]:
         if path_matches(path, [pat], cfg.root):
             codes += pat_codes
     return codes
+
+
+# ------------------------------------------------------------------ directives in the file
+
+# ``# ppme-lint: extend-select = A001`` on a comment line of its own: per-file settings
+# carried by the file itself (as mypy's ``# mypy:`` comments), so that a program can opt in
+# to the accuracy family wherever it is linted, with or without a pyproject.toml.
+INLINE_PREFIX = "ppme-lint:"
+_INLINE_KEYS = {"select": "select", "extend-select": "extend_select", "ignore": "ignore"}
+
+
+class InlineDirective:
+    __slots__ = ("line", "key", "codes")
+
+    def __init__(self, line: int, key: str, codes: list[str]):
+        self.line, self.key, self.codes = line, key, codes
+
+
+def inline_directives(text: str) -> list[InlineDirective]:
+    """The ``# ppme-lint: KEY = CODES`` comment lines of a file. Raises ConfigError
+    (``path:line``-free; the caller adds the path) for a malformed one."""
+    if INLINE_PREFIX not in text:
+        return []
+    out = []
+    for number, line in enumerate(text.split("\n"), start=1):
+        stripped = line.strip()
+        if not stripped.startswith("#"):
+            continue
+        body = stripped[1:].strip()
+        if not body.startswith(INLINE_PREFIX):
+            continue
+        setting = body[len(INLINE_PREFIX):]
+        key, eq, value = setting.partition("=")
+        key = key.strip().replace("_", "-")
+        if not eq or key not in _INLINE_KEYS:
+            raise ConfigError(
+                f"{number}: malformed directive `{stripped}`; write `# ppme-lint: "
+                "select|extend-select|ignore = CODE[, CODE]`"
+            )
+        codes = value.replace(",", " ").split()
+        if not codes:
+            raise ConfigError(f"{number}: `{stripped}` names no code")
+        out.append(InlineDirective(number, key, codes))
+    return out
+
+
+def inline_layer(directives: list[InlineDirective]) -> Layer | None:
+    if not directives:
+        return None
+    select: list[str] | None = None
+    extend: list[str] = []
+    ignore: list[str] = []
+    for d in directives:
+        if d.key == "select":
+            select = (select or []) + d.codes
+        elif d.key == "extend-select":
+            extend += d.codes
+        else:
+            ignore += d.codes
+    return Layer(tuple(select) if select is not None else None, tuple(extend), tuple(ignore))

@@ -56,7 +56,8 @@ def render(rule_classes) -> str:
         "name. Select or ignore rules by code prefix (`--select U`, `--ignore U001`, or "
         "`[tool.ppme.lint]` in `pyproject.toml`); silence one line with `# noqa: CODE`. "
         "Errors and warnings are reported by default; info findings with `--show-info` or "
-        "when selected by code. The `A` family runs only when selected (`--select A`).",
+        "when selected by code. The `A` family runs only when selected (`--extend-select A`, "
+        "or in the file itself: a comment line `# ppme-lint: extend-select = A`).",
         "",
         "| code | name | severity | summary |",
         "| --- | --- | --- | --- |",

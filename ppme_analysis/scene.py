@@ -43,6 +43,12 @@ class SceneError(Exception):
     differential operator, a division by zero ...)."""
 
 
+# What evaluating a half-written or absurd program may raise: each means "no value here".
+# RecursionError: an expression nested deeper than Python's stack (a generated file).
+_EVAL_ERRORS = (SceneError, ArithmeticError, ValueError, TypeError, IndexError, KeyError,
+                AttributeError, RecursionError)
+
+
 # --------------------------------------------------------------------------- intervals
 
 
@@ -779,7 +785,7 @@ class NeighbourInfo:
 class Scene:
     """The values one program fixes. Build it with :func:`evaluate`."""
 
-    program: ir.Program
+    program: ir.Program = field(repr=False)
     params: dict[str, float | tuple[float, ...]] = field(default_factory=dict)
     unknown: dict[str, str] = field(default_factory=dict)  # param -> why it has no value
     user_units: dict[str, float] = field(default_factory=dict)
@@ -810,7 +816,7 @@ class Scene:
             return None
         try:
             return self.value(expr, env)
-        except (SceneError, TypeError, IndexError, KeyError, AttributeError):
+        except _EVAL_ERRORS:
             return None
 
     def interval(self, expr: ir.Expr, env: dict[str, Value] | None = None) -> Value:
@@ -901,7 +907,7 @@ class Scene:
             if node.type is not None and node.type.unit is not None and _unscaled_literal(node.value):
                 f = unit_factor(node.type.unit, self.user_units)
                 v = tuple(x * f for x in v) if isinstance(v, tuple) else v * f
-        except (SceneError, TypeError, IndexError) as ex:
+        except _EVAL_ERRORS as ex:
             self.unknown[name] = str(ex) or f"{name} has no value"
             raise SceneError(self.unknown[name]) from None
         finally:
@@ -989,7 +995,7 @@ def _narrow(sc: Scene, cond: ir.Expr, env: dict, positive: bool) -> dict:
         if isinstance(var, ir.Name) and var.id in env and isinstance(env[var.id], Range):
             try:
                 b = sc.interval(other, env)
-            except (SceneError, TypeError, IndexError):
+            except _EVAL_ERRORS:
                 continue
             if not isinstance(b, Range):
                 continue
@@ -1042,7 +1048,7 @@ def _block_ranges(sc: Scene, stmts, env: dict, out: dict, pair) -> None:
                     out[st.target.id] = _hull_values(out[st.target.id], v)
             elif isinstance(st, ir.Foreach) and st.neighbours_of:
                 out.update(sc.local_ranges(st, env))
-        except (SceneError, TypeError, IndexError, KeyError):
+        except _EVAL_ERRORS:
             if isinstance(st, ir.Let):
                 env[st.name] = Range(-INF, INF)
                 out[st.name] = Range(-INF, INF)
@@ -1136,9 +1142,7 @@ class _skip_broken:
         return self
 
     def __exit__(self, kind, exc, tb):
-        return kind is not None and issubclass(kind, (SceneError, TypeError, AttributeError,
-                                                      ValueError, IndexError, KeyError,
-                                                      ArithmeticError))
+        return kind is not None and issubclass(kind, _EVAL_ERRORS)
 
 
 def _timeloop(sc: Scene, loops: list) -> None:
@@ -1250,7 +1254,7 @@ def _particle_set(sc: Scene, s: ir.ParticleSet) -> SetInfo:
                 if p.type is not None and p.type.unit is not None and _unscaled_literal(p.init):
                     f = Range.point(unit_factor(p.type.unit, sc.user_units))
                     rng = _map(lambda r: r * f, rng)
-            except (SceneError, TypeError, IndexError):
+            except _EVAL_ERRORS:
                 rng = None
             if kind == ir.VECTOR and isinstance(rng, Range) and dom is not None:
                 rng = tuple(rng for _ in range(dom.dim))  # `v = 0` is the zero vector
@@ -1305,7 +1309,7 @@ def _init_block(sc: Scene, stmts, env: dict, conditional: bool, var_set: dict | 
                     if st.op != "=" and t.id in env:
                         new = _compound(INTERVAL, st.op, env[t.id], new)
                     env[t.id] = new
-        except (SceneError, TypeError, IndexError, KeyError):
+        except _EVAL_ERRORS:
             # a value the scene cannot bound: the property may be anything
             if isinstance(st, ir.Assign) and isinstance(st.target, ir.Attr):
                 s = var_set.get(getattr(st.target.value, "id", ""))

@@ -1,4 +1,4 @@
-"""``ppme-lint --explain-scene FILE``: what the scene really needs, in a few lines.
+"""''ppme-lint --explain-scene FILE'': what the scene really needs, in a few lines.
 
 ``explain(ctx)`` reads the facts of the operators and liveness passes from a context that
 ran the lint pipeline (``pipeline.check(src, stop_after="liveness")``): per particle set

@@ -151,7 +151,7 @@ def vtu_bytes(points: np.ndarray, point_data: dict[str, np.ndarray]) -> bytes:
         "</UnstructuredGrid>",
         "</VTKFile>",
     ]
-    return ("\n".join(parts) + "\n").encode("ascii")
+    return ("\n".join(parts) + "\n").encode("utf-8")  # property names may be Greek (ω)
 
 
 def write_vtu(path, points: np.ndarray, point_data: dict[str, np.ndarray]) -> None:

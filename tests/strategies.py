@@ -129,11 +129,14 @@ def _compound(children):
     )
 
 
+_STMTS = st.recursive(_simple_stmts(), _compound, max_leaves=8)
+
+
 def stmts():
-    return st.recursive(_simple_stmts(), _compound, max_leaves=8)
+    return _STMTS
 
 
-bodies = st.lists(stmts(), min_size=1, max_size=4).map(tuple)
+bodies = st.lists(_STMTS, min_size=1, max_size=4).map(tuple)
 
 intervals = st.builds(ir.Interval, small_exprs, small_exprs)
 
@@ -177,7 +180,10 @@ opt_strings = st.one_of(st.none(), strings)
 
 
 def decls():
-    return st.one_of(
+    return _DECLS
+
+
+_DECLS = st.one_of(
         st.builds(ir.UnitDef, names, st.builds(ir.Num, numbers, st.one_of(st.none(), units))),
         st.builds(ir.Param, names, st.one_of(st.none(), typespecs), st.one_of(st.none(), small_exprs), opt_strings),
         domains(),
@@ -205,7 +211,7 @@ def decls():
         st.builds(ir.Init, bodies),
         st.builds(lambda dt, n, body: ir.Timeloop(dt, steps=n, body=body), small_exprs, small_exprs, bodies),
         st.builds(lambda dt, t, body: ir.Timeloop(dt, until=t, body=body), small_exprs, small_exprs, bodies),
-    )
+)
 
 
 @st.composite
@@ -213,5 +219,5 @@ def programs(draw, max_decls: int = 6):
     out = []
     if draw(st.booleans()):
         out.append(ir.ModuleDecl(draw(names), draw(opt_strings)))
-    out.extend(draw(st.lists(decls(), max_size=max_decls)))
+    out.extend(draw(st.lists(_DECLS, max_size=max_decls)))
     return ir.Program(tuple(out))

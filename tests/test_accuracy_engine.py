@@ -167,11 +167,11 @@ def test_oracle_is_exact_on_rational_expressions(text, x, y):
 @settings(max_examples=40, deadline=None)
 @given(st.one_of(subnormals, st.floats(min_value=1e-300, max_value=1e-8), near_overflow))
 def test_oracle_agrees_with_known_values(x):
-    assert oracle.true_value(P("exp(x) - 1"), {"x": x})[0] == (x if x < 1e-16 else
-                                                              math.expm1(x) if x < 700 else
-                                                              oracle.true_value(P("expm1(x)"), {"x": x})[0])
+    if x < 1e-17:  # exp(x) - 1 = x (1 + x/2 + ...): the correction is below half an ulp
+        assert oracle.true_value(P("exp(x) - 1"), {"x": x})[0] == x
     assert oracle.true_value(P("sqrt(x * x)"), {"x": -x})[0] == x
-    assert oracle.true_value(P("log(exp(x))"), {"x": x})[0] == x if x < 700 else True
+    assert oracle.true_value(P("log(exp(x))"), {"x": x})[0] == x
+    assert oracle.true_value(P("(x + 1) - x"), {"x": x})[0] == 1
     if x < 1e-10:
         # sin(x) = x - x^3/6 + ...: for tiny x the correctly rounded x - sin(x) is x^3/6
         want = float(Fraction(x) ** 3 / 6)
@@ -189,8 +189,8 @@ def test_to_double_rounds_to_nearest_including_subnormals():
     import mpmath
 
     with mpmath.workprec(200):
-        for q in [Fraction(1, 3), Fraction(2, 3) * 2 ** -1070, Fraction(10**400 + 1, 10**92),
-                  Fraction(3, 2) * 2 ** -1074, Fraction(-7, 10)]:
+        for q in [Fraction(1, 3), Fraction(2, 3) / 2 ** 1070, Fraction(10**400 + 1, 10**92),
+                  Fraction(3, 2) / 2 ** 1074, Fraction(-7, 10)]:
             m = mpmath.mpf(q.numerator) / q.denominator
             try:
                 want = float(q)
@@ -296,20 +296,25 @@ def test_series_around_zero_and_infinity():
 
 
 def test_regime_branch_is_correct_on_both_sides_of_its_boundary():
-    # Two candidates, each exact on one side of x = 1e-8 for exp(x) - 1:
-    # expm1 everywhere would win, so offer only the plain formula and its Taylor series
-    e = P("exp(x) - 1")
-    s = sampling.sample(e, P("1e-300 <= x <= 1"), 256, seed=2)
-    cands = [e, P("x + x * x / 2")]
+    # sqrt(x*x + 1) + x cancels for x < 0; its conjugate form cancels for x > 0:
+    # each candidate is accurate on one side of 0, so the branch must sit at 0
+    e = P("sqrt(x * x + 1) + x")
+    s = sampling.sample(e, P("1 <= fabs(x) <= 1e100"), 256, seed=2)
+    cands = [e, P("1 / (sqrt(x * x + 1) - x)")]
     errs = np.stack([bits(s.values(c), s.truth) for c in cands])
+    assert errs[0][s.columns["x"] < -10].mean() > 5 and errs[1][s.columns["x"] > 10].mean() > 5
     branched = regimes.infer(cands, errs, s, e)
     assert branched is not None and branched[0] == "if"
+    assert branched[2] == cands[1] and branched[3] == cands[0]  # conjugate below
     t = float(branched[1][2][1])
-    assert 1e-9 < t < 1e-2
-    for side in (np.nextafter(t, 0), t, t * 0.5, t * 2):
+    assert -1 < t <= 1
+    rng = np.random.default_rng(0)
+    probes = [np.nextafter(t, -np.inf), t, -1.0, -2.0, -5e5, 1.0, 2.0, 5e5]
+    probes += list(-np.exp(rng.uniform(0, 200, 20))) + list(np.exp(rng.uniform(0, 200, 20)))
+    for side in probes:
         truth, _ = oracle.true_value(e, {"x": float(side)})
         got = evaluate(branched, {"x": np.array([float(side)])})[0]
-        assert bits(np.array([got]), np.array([truth]))[0] <= 2
+        assert bits(np.array([got]), np.array([truth]))[0] <= 2, side
 
 
 def test_pareto_front():

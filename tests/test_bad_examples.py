@@ -97,3 +97,30 @@ def test_example_scene_has_no_accuracy_findings(path):
     settings = lint.settings_for(str(path), cli=Layer(extend_select=("A",)), show_info=True)
     result = lint.lint_source(path.read_bytes(), str(path), settings)
     assert [f"{d.span.line}:{d.span.col} {d.code} {d.message}" for d in result.diagnostics] == []
+
+
+def test_safe_fixes_remove_their_findings_and_add_none(tmp_path):
+    """``ppme-lint --fix`` on a copy of every bad example with a safe fix: what had a fix
+    is gone, the findings without one remain, and no new finding (a syntax error, say)
+    appears."""
+    from collections import Counter
+
+    from ppme_analysis.fixes import safe_fix
+
+    fixed_files, problems = 0, []
+    for path in BAD_FILES:
+        codes = {c for _, c in expectations(path)}
+        before = lint_as_harness(path, codes).diagnostics
+        if not any(safe_fix(d) for d in before):
+            continue
+        copy = tmp_path / path.name
+        copy.write_bytes(path.read_bytes())
+        settings = lint.settings_for(str(copy), cli=Layer(extend_select=tuple(sorted(codes))))
+        result, new_text, n_fixed, _ = lint.fix_source(copy.read_bytes(), str(copy), settings)
+        after = Counter(d.code for d in result.diagnostics)
+        unfixable = Counter(d.code for d in before if not safe_fix(d))
+        if new_text is None or n_fixed < sum(1 for d in before if safe_fix(d)) or after - unfixable:
+            problems.append(f"{path.name}: fixed {n_fixed}, after the fix {dict(after)}, expected at most {dict(unfixable)}")
+        fixed_files += 1
+    assert problems == []
+    assert fixed_files > 0, "no bad example has a safe fix"

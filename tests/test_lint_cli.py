@@ -93,6 +93,9 @@ def fake_check(calls):
                 raise RuntimeError("the stand-in pass exploded")
             for span in _words(n, line, "bad"):
                 ctx.report(_BadWord(span, word="bad", fixes=[Fix("use good", (TextEdit(span, "good"),))]))
+            for word, other in (("flip", "flop"), ("flop", "flip")):  # fixes that undo each other
+                for span in _words(n, line, word):
+                    ctx.report(_BadWord(span, word=word, fixes=[Fix(f"use {other}", (TextEdit(span, other),))]))
             for span in _words(n, line, "warn"):
                 ctx.report(_WarnWord(span))
             for span in _words(n, line, "note"):
@@ -698,3 +701,73 @@ def test_explain_scene_without_the_report_module_is_a_clear_error(fake, tree, ca
     monkeypatch.setitem(sys.modules, "ppme_analysis.scene_report", None)  # import fails: not installed
     rc, out, err = run_lint(capsys, "--explain-scene", "p.ppme")
     assert rc == 2 and out == "" and "needs ppme_analysis.scene_report" in err
+
+
+def test_file_directives_select_rules_for_their_file(fake, tree, capsys):
+    (tree / "opt_in.ppme").write_text("# ppme-lint: extend-select = A999, Z003\nloss note warn\n")
+    (tree / "plain.ppme").write_text("loss note warn\n")
+    rc, out, _ = run_lint(capsys, "-q", "opt_in.ppme", "plain.ppme")
+    assert out.splitlines() == [
+        "opt_in.ppme:2:1: A999 loses bits",
+        "opt_in.ppme:2:6: Z003 found note",
+        "opt_in.ppme:2:11: Z002 found warn",
+        "plain.ppme:1:11: Z002 found warn",
+    ]
+    assert fake == [pipeline.STOP_ALL, pipeline.STOP_LINT]  # the accuracy stage for opt_in only
+    # the command line comes after the file's directives: --select starts over
+    assert run_lint(capsys, "-q", "--select", "Z002", "opt_in.ppme")[1] == "opt_in.ppme:2:11: Z002 found warn\n"
+    (tree / "ign.ppme").write_text("bad warn\n  # ppme-lint: ignore = Z001\n")
+    assert run_lint(capsys, "-q", "ign.ppme")[1] == "ign.ppme:1:5: Z002 found warn\n"
+
+
+@pytest.mark.parametrize("directive, message", [
+    ("# ppme-lint: extend-select A999", "bad.ppme:1: malformed directive"),
+    ("# ppme-lint: enable = Z001", "bad.ppme:1: malformed directive"),
+    ("# ppme-lint: ignore =", "bad.ppme:1: `# ppme-lint: ignore =` names no code"),
+    ("# ppme-lint: ignore = Z777", "bad.ppme:1: unknown rule selector: Z777"),
+])
+def test_bad_file_directives_are_usage_errors(fake, tree, capsys, directive, message):
+    (tree / "bad.ppme").write_text(f"{directive}\nbad\n")
+    rc, out, err = run_lint(capsys, "bad.ppme")
+    assert rc == 2 and message in err and "Traceback" not in err
+
+
+def test_the_linter_never_imports_an_extern_module(tmp_path):
+    """``extern ... from "module"`` is checked from its declaration: the module, which is
+    importable here and would leave a mark if imported, stays untouched."""
+    mark = tmp_path / "imported.txt"
+    (tmp_path / "ppme_trap_forces.py").write_text(
+        f"open({str(mark)!r}, 'w').write('imported')\n"
+        "def drag(v):\n    return -v\n")
+    program = tmp_path / "uses_extern.ppme"
+    program.write_text(
+        'module uses_extern "an extern force law"\n'
+        "param m: [kg] = 0.001\n"
+        "param dt: [s] = 1e-4\n"
+        'extern drag(v: vector [m/s]) -> vector [N] from "ppme_trap_forces"\n'
+        "domain box = [0, 1] x [0, 1] x [0, 1] [m] periodic\n"
+        "particles c on grid(8, 8, 8) in box:\n"
+        "    v: vector [m/s] = 0\n"
+        "timeloop step dt for 100:\n"
+        "    leapfrog c:\n"
+        "        ∂v/∂t = drag(v) / m\n"
+        "        ∂pos/∂t = v\n"
+        "    every 10 steps:\n"
+        '        print c (v) to "out"\n', encoding="utf-8")
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    for argv in ([str(program)], ["--extend-select", "A", "--show-info", str(program)],
+                 ["--explain-scene", str(program)]):
+        p = subprocess.run([script("ppme-lint"), *argv], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+        assert "Traceback" not in p.stdout + p.stderr, p.stdout + p.stderr
+        assert not mark.exists(), f"ppme-lint {' '.join(argv)} imported the extern module"
+    # the trap works: importing the module does leave the mark
+    subprocess.run([sys.executable, "-c", "import ppme_trap_forces"], env=env, check=True, timeout=60)
+    assert mark.exists()
+
+
+def test_fix_stops_when_fixes_undo_each_other(fake, tree, capsys):
+    p = tree / "p.ppme"
+    p.write_text("flip\n")
+    rc, out, _ = run_lint(capsys, "--fix", "p.ppme")
+    assert p.read_text() == "flop\n"
+    assert rc == 1 and out.splitlines() == ["p.ppme:1:1: Z001 found 'flop'", "Found 2 findings (1 fixed, 1 remaining)."]

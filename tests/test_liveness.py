@@ -153,13 +153,15 @@ def test_unused_property_is_reported_with_a_fix_deleting_its_line():
     # V is advanced but never printed: written, never read; W is never touched at all
     assert found(ctx) == [(line_of(src, "V: scalar"), "L006"), (line_of(src, "W: scalar"), "L001")]
     (d,) = [d for d in ctx.diagnostics if d.code == "L001"]
-    assert "`W` of `c`" in d.message and d.fixes and d.fixes[0].safe
+    assert "'W' of 'c'" in d.message and d.fixes and d.fixes[0].safe
     fixed = apply_fix(src, d.fixes[0])
     assert fixed.split("\n") == [x for x in src.split("\n") if "W: scalar" not in x]
     assert (line_of(fixed, "V: scalar"), "L006") in found(lint(fixed))
     assert not any(d.code == "L001" for d in lint(fixed).diagnostics)
-    sets = ctx.facts["liveness"].sets
-    assert sets["c"].allocated == ("pos", "U") and sets["c"].dropped == ("V", "W")
+    c = ctx.facts["liveness"].sets["c"]
+    # V's equation reads V, so V stays allocated (unless the equation is skipped as dead)
+    assert c.allocated == ("pos", "U", "V") and c.dropped == ("W",)
+    assert c.needed == ("pos", "U") and c.written == ("U", "V") and c.read == ("U", "V")
     # the code generator skips the equation that only feeds V
     dead = ctx.facts["liveness"].dead
     assert [type(s).__name__ for s in dead] == ["Equation"] and dead[0].target == "V"
@@ -177,7 +179,8 @@ def test_property_only_read_by_unused_values():
     assert found(ctx) == [(line_of(src, "V: scalar"), "L006"), (line_of(src, "W: scalar"), "L001")]
     w = next(d for d in ctx.diagnostics if d.code == "L001")
     assert "only read" in w.message and w.fixes == ()  # deleting it would break p.W
-    assert ctx.facts["liveness"].sets["c"].dropped == ("V", "W")
+    c = ctx.facts["liveness"].sets["c"]
+    assert c.dropped == ("V",) and "W" in c.allocated and "W" not in c.needed
     # the statement and its loop are both skipped
     assert {type(s).__name__ for s in ctx.facts["liveness"].dead} == {"Assign", "Foreach"}
 
@@ -372,7 +375,7 @@ def test_read_before_any_write():
     src = grains(inner, out="energy = sum(p.e for p in grains)", props=E)
     ctx = lint(src)
     assert found(ctx) == [(line_of(src, "p.e += "), "L007")]
-    assert "`e` of `grains`" in ctx.diagnostics[0].message
+    assert "'e' of 'grains'" in ctx.diagnostics[0].message
 
 
 def test_written_in_init_for_every_particle_is_not_read_before_write():
@@ -465,7 +468,7 @@ def test_explain_scene_report():
     assert "rk4 c (line 25, computed at each of the 4 stages of a step): " \
            "lap_U = ∇²U, lap_V = ∇²V" in gs
     lj = explain(check(scene("lennard_jones"), path="lj.ppme"))
-    assert "31:16 sqrt(T0 / t) out of `foreach p in atoms` (line 30)" in lj
+    assert "31:16 sqrt(T0 / t) out of 'foreach p in atoms' (line 30)" in lj
     assert explain(check("module", path="x.ppme")).startswith("scene")
 
 

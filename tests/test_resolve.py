@@ -728,3 +728,32 @@ def test_scope_at_position():
     assert set(inner.symbols) == {"p", "b"}
     assert "a" in inner.visible_names() and "k" in inner.visible_names()
     assert table.scope_at(1, 1) is table.globals
+
+
+@pytest.mark.parametrize("name", ["gray_scott", "lennard_jones", "dem_avalanche"])
+def test_every_line_prefix_resolves_without_exception(name):
+    # a half-typed file (the language server's normal case): findings, never a traceback,
+    # and every finding of these passes has a real position
+    lines = (EXAMPLES / f"{name}.ppme").read_text().splitlines(keepends=True)
+    for n in range(len(lines) + 1):
+        ctx = run("".join(lines[:n]))
+        for d in ctx.diagnostics:
+            if d.code[0] in "NT":
+                assert 1 <= d.span.line <= n and d.span.col >= 1, (n, d)
+
+
+def test_ascii_spelling_positions():
+    src = program("""
+        particles e on grid(2, 2) in box:
+            d: scalar = 1
+        timeloop step dt for 1:
+            euler e:
+                d(d)/dt = -d
+                d(d)/dt = 1
+                d(U)/dt = lap(Q)
+        """)
+    assert findings(src) == [
+        ("N002", *at(src, "d(d)/dt = 1", offset=2)),
+        ("N007", *at(src, "d(U)", offset=2)),
+        ("N001", *at(src, "Q)")),
+    ]

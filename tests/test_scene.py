@@ -412,3 +412,20 @@ def test_squares_and_norms_are_never_negative_intervals():
     cube = sc.interval(mul(name("x"), name("x"), name("x")), env)  # (x x) x ⊇ x³ = [-1, 8]
     assert cube.lo <= -1 and cube.hi == 8
     assert sc.interval(call("normalize", name("v")), env) == (Range(-1, 1), Range(-1, 1))
+
+
+def test_counts_agree_with_the_runtime_layouts():
+    """The runtime places the particles (ppme_runtime.layouts); the scene only counts them."""
+    from ppme_runtime import layouts
+    _, dem = _scene_of("dem_avalanche")
+    assert dem.sets["grains"].count == len(layouts.box((0.12, 0.06, 0.12), (4.32, 2.94, 1.32), 0.12))
+    walls = sum(len(layouts.box(lo, hi, 0.12)) for lo, hi in (
+        ((0, 0.06, 0), (8.4, 2.94, 0)), ((0, 0.06, 0.12), (0, 2.94, 3.12)),
+        ((8.4, 0.06, 0.12), (8.4, 2.94, 3.12))))
+    assert dem.sets["walls"].count == walls
+    _, lj = _scene_of("lennard_jones")
+    d = lj.domains["box"]
+    assert lj.sets["atoms"].count == len(layouts.lattice(d.lo, d.hi, "fcc", lj.params["a"]))
+    _, gs = _scene_of("gray_scott")
+    pts, h = layouts.grid((0, 0), (2.5, 2.5), (256, 256))
+    assert gs.sets["c"].count == len(pts) and gs.sets["c"].spacing == pytest.approx(h)

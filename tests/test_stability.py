@@ -293,6 +293,7 @@ def test_example_scenes_are_clean_and_their_limits_recorded():
         assert diags == [], (name, diags)
         assert min(lim["limit"] for lim in limits_of(limits, kind)) == pytest.approx(value, rel=2e-3)
         assert all(lim["ok"] for lim in limits)
+        assert all(lim["text"] and "≤" in lim["text"] for lim in limits)  # what `ppme run` shows
 
 
 def _expected(src: str) -> set[tuple[int, str]]:
@@ -420,3 +421,75 @@ def test_random_cuts_and_edits_never_raise(name):
         if old in text:
             ctx = pipeline.check(text.replace(old, new), stop_after="stability")
             assert "stability" in ctx.done
+
+
+def _apply(src: str, edit_) -> str:
+    lines = src.split("\n")
+    sp = edit_.span
+    line = lines[sp.line - 1]
+    lines[sp.line - 1] = line[: sp.col - 1] + edit_.new_text + line[sp.end_col - 1:]
+    return "\n".join(lines)
+
+
+@pytest.mark.parametrize("stem", ["S001_diffusion-step-too-large", "S003_collision-step-too-large",
+                                  "S004_pair-step-too-large"])
+def test_time_step_fix_lands_below_the_limit(stem):
+    src = (EXAMPLES / "bad" / f"{stem}.ppme").read_text(encoding="utf-8")
+    _, diags, _ = check(src)
+    (fix,) = diags[0].fixes
+    assert not fix.safe  # it changes the physics: offered, never applied by --fix
+    fixed = _apply(src, fix.edits[0])
+    _, after, limits = check(fixed)
+    assert after == []
+    dt = limits[0]["dt"]
+    lim = min(x["limit"] for x in limits if x["limit"] is not None and x["dt"] is not None)
+    assert 0.9 * lim <= dt <= lim  # two significant figures, rounded down
+
+
+def test_time_step_fix_keeps_the_literal_unit():
+    src = edit(GRAY_SCOTT, "param dt: [s] = 1\n", "param dt: [s] = 1\n").replace(
+        "timeloop step dt for 5000:", "timeloop step 2000 [ms] for 5000:")
+    _, diags, _ = check(src)
+    (fix,) = diags[0].fixes
+    assert fix.edits[0].new_text == "1600 [ms]"
+
+
+ARGON = """module argon "Lennard-Jones argon in SI units"
+unit angstrom_ = 1e-10 [m]
+param σ: [m] = 3.4 [angstrom_]
+param ε: [J] = 1.65e-21
+param m: [kg] = 6.63e-26
+param rc: [m] = 2.5 σ
+param dt: [s] = 2 [fs]
+param a: [m] = 5.26 [angstrom_]
+domain box = [0, 10 a] x [0, 10 a] x [0, 10 a] periodic
+particles atoms on lattice(fcc, a) in box:
+    v: vector [m/s] = 0
+    f: vector [N] = 0
+neighbours nb of atoms cutoff rc skin 0.3 σ
+timeloop step dt for 100:
+    verlet atoms:
+        foreach p in atoms:
+            p.f = 0
+            foreach q in neighbours(p, nb):
+                let rij = p.pos - q.pos
+                let r2 = rij · rij
+                if r2 < rc²:
+                    let sr6 = (σ² / r2)³
+                    p.f += 24 ε (2 sr6² - sr6) / r2 rij
+        ∂pos/∂t = v
+        ∂v/∂t = f / m
+"""
+
+
+def test_lj_in_si_units_with_a_user_unit():
+    _, diags, limits = check(ARGON)
+    assert diags == []
+    (lim,) = limits_of(limits, "pair")
+    sigma, eps, m = 3.4e-10, 1.65e-21, 6.63e-26
+    period = 2 * math.pi * math.sqrt(m * sigma**2 / (72 * 2 ** (-1 / 3) * eps))  # ≈ 1.79 ps
+    assert lim["period"] == pytest.approx(period, rel=1e-6)
+    assert lim["values"]["r_min"] == pytest.approx(2 ** (1 / 6) * sigma, rel=1e-9)
+    _, diags, _ = check(ARGON.replace("param dt: [s] = 2 [fs]", "param dt: [s] = 100 [fs]"))
+    assert [d.code for d in diags] == ["S004"]
+    assert "period/20 = 8.96e-14 s" in diags[0].message and "k = -dF/dr = 0.816 N/m" in diags[0].message

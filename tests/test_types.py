@@ -552,3 +552,105 @@ param g = vec(0, -1)
     dom = ctx.program.decls[0]
     assert dom.axes[0].hi.ann["type"] == T.SCALAR_T
     assert ctx.facts["resolve"].properties["s"]["v"].type == T.vector(2)
+
+
+# --------------------------------------------------------------------------- a second method
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_LEAVES = {"s": "S", "v": "V", "2": "I", "i": "I"}
+
+
+def _reference(tree):
+    """An independent typer for the generated expressions: (kind or None, codes)."""
+    if isinstance(tree, str):
+        return _LEAVES[tree], []
+    op, *args = tree
+    results = [_reference(a) for a in args]
+    codes = [c for _, cs in results for c in cs]
+    kinds = [k for k, _ in results]
+    if None in kinds:
+        return None, codes
+    num = lambda k: k in "SI"  # noqa: E731
+    if op == "neg":
+        return kinds[0], codes
+    if op == "norm":
+        return ("S", codes) if kinds[0] == "V" else (None, codes + ["T004"])
+    if op == "sqrt":
+        return ("S", codes) if num(kinds[0]) else (None, codes + ["T004"])
+    a, b = kinds
+    if op in "+-":
+        if num(a) and num(b):
+            return ("I" if a == b == "I" else "S"), codes
+        if a == b == "V":
+            return "V", codes
+        return None, codes + ["T001"]
+    if op == "*":
+        if a == b == "V":
+            return None, codes + ["T003"]
+        if "V" in (a, b):
+            return "V", codes
+        return ("I" if a == b == "I" else "S"), codes
+    if op == "/":
+        if b == "V":
+            return None, codes + ["T003"]
+        return ("V" if a == "V" else "S"), codes
+    # · and × of 2-D vectors are scalars
+    return ("S", codes) if a == b == "V" else (None, codes + ["T003"])
+
+
+def _source(tree) -> str:
+    if isinstance(tree, str):
+        return tree
+    op, *args = tree
+    if op == "neg":
+        return f"(-{_source(args[0])})"
+    if op in ("norm", "sqrt"):
+        return f"{op}({_source(args[0])})"
+    return f"({_source(args[0])} {op} {_source(args[1])})"
+
+
+_trees = st.recursive(
+    st.sampled_from(sorted(_LEAVES)),
+    lambda sub: st.one_of(
+        st.tuples(st.sampled_from(["+", "-", "*", "/", "·", "×"]), sub, sub),
+        st.tuples(st.sampled_from(["neg", "norm", "sqrt"]), sub),
+    ),
+    max_leaves=10,
+)
+_KIND_OF = {"S": T.SCALAR_T, "I": T.INTEGER_T, "V": T.vector(2)}
+
+
+@settings(max_examples=150, deadline=None)
+@given(_trees)
+def test_expression_types_agree_with_a_reference_typer(tree):
+    src = in_loop(f"""
+        let s = p.U
+        let v = p.v
+        let i = p.n
+        let r = {_source(tree)}
+    """)
+    ctx = run(src)
+    kind, want = _reference(tree)
+    assert sorted(d.code for d in ctx.diagnostics) == sorted(want)
+    r = next(n for n in ctx.program.walk() if isinstance(n, ir.Let) and n.name == "r")
+    assert r.ann["symbol"].type == (_KIND_OF[kind] if kind else None)
+
+
+def test_neighbour_property_types_must_agree_across_sets():
+    src = """\
+domain box = [0, 1] x [0, 1] periodic
+particles c on grid(2, 2) in box:
+    h: scalar = 1
+particles w on grid(2, 2) in box:
+    h: vector = 0
+neighbours nb of c, w cutoff 0.5
+init:
+    foreach p in c:
+        foreach q in neighbours(p, nb):
+            p.h += q.h
+"""
+    ds = run(src).diagnostics
+    assert [(d.code, d.span.line, d.span.col) for d in ds] == [("T006", *past(src, "q.h", 2))]
+    assert "'c'" in ds[0].message and "'w'" in ds[0].message

@@ -25,6 +25,8 @@ from ..config import (
     ConfigError,
     ConfigResolver,
     Layer,
+    inline_directives,
+    inline_layer,
     LintConfig,
     RuleSelection,
     is_excluded,
@@ -67,11 +69,14 @@ FILE_START = Span(1, 1, 1, 1)
 class Settings:
     """Everything that decides what ``ppme-lint`` reports for one file."""
 
-    __slots__ = ("config", "selection")
+    __slots__ = ("config", "selection", "cli", "show_info")
 
-    def __init__(self, config: LintConfig, selection: RuleSelection):
+    def __init__(self, config: LintConfig, selection: RuleSelection, cli: Layer | None = None,
+                 show_info: bool = False):
         self.config = config
         self.selection = selection
+        self.cli = cli  # kept to rebuild the selection with a file's own directives
+        self.show_info = show_info
 
     @property
     def runs_accuracy(self) -> bool:
@@ -84,19 +89,38 @@ def settings_for(
     cli: Layer | None = None,
     show_info: bool = False,
     resolver: ConfigResolver | None = None,
+    inline: Layer | None = None,
 ) -> Settings:
-    """The settings of one file: its pyproject.toml's [tool.ppme.lint], then the command
-    line's selectors (``cli``), then the config's per-file ignores for this path."""
+    """The settings of one file: its pyproject.toml's [tool.ppme.lint], then the file's own
+    ``# ppme-lint:`` directives (``inline``), then the command line's selectors (``cli``),
+    then the config's per-file ignores for this path."""
     if config is None:
         config = (resolver or ConfigResolver()).for_path(path)
     layers = [Layer(tuple(config.select) if config.select is not None else None,
                     tuple(config.extend_select), tuple(config.ignore))]
+    if inline is not None:
+        layers.append(inline)
     if cli is not None:
         layers.append(cli)
     pfi = per_file_ignores(path, config) if path not in ("-", "") else []
     if pfi:
         layers.append(Layer(ignore=tuple(pfi)))
-    return Settings(config, RuleSelection(layers, show_info=show_info or config.show_info))
+    return Settings(config, RuleSelection(layers, show_info=show_info or config.show_info), cli, show_info)
+
+
+def with_file_directives(settings: Settings, text: str, path: str) -> Settings:
+    """The settings once the file's ``# ppme-lint: extend-select = ...`` lines are added
+    (between the configuration and the command line). Bad directives are usage errors."""
+    try:
+        directives = inline_directives(text)
+    except ConfigError as e:
+        raise ConfigError(f"{path}:{e}") from None
+    layer = inline_layer(directives)
+    if layer is None:
+        return settings
+    for d in directives:
+        validate(d.codes, f"{path}:{d.line}")
+    return settings_for(path, settings.config, settings.cli, settings.show_info, inline=layer)
 
 
 # ------------------------------------------------------------------ linting one file
@@ -169,6 +193,11 @@ def lint_source(data: bytes | str, path: str = "-", settings: Settings | None = 
 
     if settings is None:
         settings = settings_for(path)
+    if isinstance(data, bytes):
+        head = data.decode("utf-8", "replace") if b"ppme-lint:" in data else ""
+    else:
+        head = data
+    settings = with_file_directives(settings, head, path)
     stop = pipeline.STOP_ALL if settings.runs_accuracy else pipeline.STOP_LINT
     ctx, text, found = check_safely(data, path, dict(settings.config.tool), stop)
     selected = [d for d in found if settings.selection.enabled(d.code, d.severity)]
@@ -210,13 +239,15 @@ def fix_source(data: bytes | str, path: str, settings: Settings) -> tuple[LintRe
         return result, None, 0, False
     text, bom = decoded
     original, fixed_count = text, 0
+    seen = {text}
     for _ in range(MAX_FIX_ROUNDS):
         # Spans refer to the pipeline's text; fix only when that is this text (up to CRLF).
         if result.source not in (text, text.replace("\r\n", "\n")):
             break
         new, fixed = apply_fixes(text, result.diagnostics)
-        if not fixed:
+        if not fixed or new in seen:  # nothing to do, or fixes that undo each other
             break
+        seen.add(new)
         text, fixed_count = new, fixed_count + len(fixed)
         result = lint_source(text, path, settings)
     return result, (text if text != original else None), fixed_count, bom
@@ -271,7 +302,9 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
         description="Check ppme particle programs: names, types, units, redundant operators, "
         "stability, liveness (and floating-point accuracy when an A code is selected).",
         epilog="Exit status: 0 no findings, 1 findings, 2 usage or configuration error. "
-        "Settings come from [tool.ppme.lint] in the nearest pyproject.toml.",
+        "Settings come from [tool.ppme.lint] in the nearest pyproject.toml and from a file's own "
+        "comment lines '# ppme-lint: extend-select|select|ignore = CODES'; '# noqa: CODE' "
+        "silences one line.",
     )
     ap.add_argument("paths", nargs="*", metavar="PATH", help="files or folders (searched for *.ppme); '-' reads standard input")
     ap.add_argument("--output-format", choices=("text", "json", "sarif", "github"), default="text",

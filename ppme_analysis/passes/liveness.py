@@ -12,8 +12,10 @@ What it finds:
 What it records (``ctx.facts["liveness"]``, a :class:`LivenessFacts`), for the code
 generator and ``ppme-lint --explain-scene``:
 
-* per particle set (:class:`SetLiveness`): ``allocated`` (the properties the scene needs:
-  ``pos`` always, ``id`` when read, every other property whose value is used), ``ghosted``
+* per particle set (:class:`SetLiveness`): ``needed`` (``pos`` and every property whose
+  value is used), ``allocated`` (``needed`` plus whatever any statement reads, ``id`` when
+  read: a property only read by skippable ``dead`` statements is allocated so that code
+  that runs them stays valid), ``ghosted``
   (read across neighbours: ``q.v`` inside ``foreach q in neighbours(p, nb)`` ghosts ``v`` of
   every set of ``nb``; an operand of ∇²/∇/∇·/∂ is ghosted too; ``pos`` of every set of a
   used neighbour list, since the neighbour search needs it), ``dropped`` (declared, not
@@ -216,6 +218,14 @@ class _ModelBuilder:
                     self._expr(e, env)
             self._block(d.body, _Env(env))
             return
+        if isinstance(d, ir.ParticleSet) and self.m.sets.get(d.name) is d:
+            # initial values may read the set's other properties (bare names) and params
+            b = self._new_binding("current", d.name, d, sets=(d.name,))
+            inner = _Env(env, bare=(d.name, b.uid))
+            for p in d.props:
+                if p.init is not None:
+                    self._expr(p.init, inner)
+            return
         # declarations hold expressions of params only (values, bounds, cut-offs, inits)
         for n in d.walk():
             if isinstance(n, ir.Expr) and not isinstance(n, (ir.Num,)):
@@ -296,6 +306,8 @@ class _ModelBuilder:
         elif isinstance(s, ir.Output):
             for c in s.columns:
                 self._expr(c.value, env)
+        elif isinstance(s, ir.Equation):  # outside an integrator: resolve reports it
+            self._expr(s.rhs, env)
         # Print names properties, not expressions: the liveness pass reads them itself.
 
     def _default_nlist(self, outer_sets, named):
@@ -359,7 +371,7 @@ class _ModelBuilder:
                 stack.extend((c, en, rd) for c in reversed(expr_children(n)))
 
     def _attr(self, n: ir.Attr, env: _Env) -> frozenset | None:
-        """``p.U`` where p is a particle variable: the property symbols; else None."""
+        """''p.U'' where p is a particle variable: the property symbols; else None."""
         base = n.value
         if not isinstance(base, ir.Name):
             return None
@@ -377,8 +389,17 @@ class _ModelBuilder:
     def _resolve_name(self, n: ir.Name, env: _Env) -> frozenset:
         s = env_lookup(env, n.id, self.m)
         if s is None:
-            self.m.unresolved.add(id(n))
-            return frozenset()
+            # where resolve's rules see further (a contact named outside its loop, an
+            # error it reports), take its word for params and contacts
+            rs = n.ann.get("symbol")
+            kind = getattr(rs, "kind", None)
+            if kind == "param" and n.id in self.m.params:
+                s = ("param", n.id)
+            elif kind == "contact" and n.id in self.m.contacts:
+                s = ("contact", n.id)
+            else:
+                self.m.unresolved.add(id(n))
+                return frozenset()
         if s[0] == "bareprop":
             syms = frozenset({("prop", s[1], n.id), ("pvar", s[2])})
         elif s[0] == "contactvar":
@@ -445,7 +466,7 @@ class UnusedProperty(Rule):
     code = "L001"
     name = "unused-property"
     severity = WARNING
-    template = "property `{prop}` of `{set}` is {why}"
+    template = "property '{prop}' of '{set}' is {why}"
     doc = """A property that the scene never uses costs memory for every particle (and ghost
 traffic). `ppme run` does not allocate it; remove it (the fix deletes the line, offered when
 nothing refers to the property at all).
@@ -465,7 +486,7 @@ class UnusedParam(Rule):
     code = "L002"
     name = "unused-param"
     severity = WARNING
-    template = "param `{param}` is never used"
+    template = "param '{param}' is never used"
     doc = """A param that nothing reads (no expression, bound, cut-off or other param). The fix
 deletes its line.
 
@@ -482,7 +503,7 @@ class UnusedNeighbourList(Rule):
     code = "L003"
     name = "unused-neighbour-list"
     severity = WARNING
-    template = "neighbour list `{nlist}` is never iterated"
+    template = "neighbour list '{nlist}' is never iterated"
     doc = """A neighbour list that no `foreach q in neighbours(p, nb)` loop uses would still be
 built and rebuilt every time particles move. The fix deletes it (offered when no contact
 is declared on it).
@@ -498,7 +519,7 @@ class UnusedContact(Rule):
     code = "L004"
     name = "unused-contact"
     severity = WARNING
-    template = "contact state `{contact}` is never used"
+    template = "contact state '{contact}' is never used"
     doc = """Per-contact state that no neighbour loop reads or writes; it would still be
 created, carried across rebuilds and dropped for every touching pair. The fix deletes it.
 
@@ -513,7 +534,7 @@ class UnusedLocal(Rule):
     code = "L005"
     name = "unused-local"
     severity = WARNING
-    template = "local `{local}` is assigned but never read"
+    template = "local '{local}' is assigned but never read"
     doc = """A `let` whose value nothing reads. Locals whose name starts with `_` are exempt.
 The fix deletes the line when the value has no effect (no random(), gauss() or extern
 call) and the block keeps another statement.
@@ -575,7 +596,7 @@ class UnusedExtern(Rule):
     code = "L008"
     name = "unused-extern"
     severity = WARNING
-    template = "extern function `{extern}` is never called"
+    template = "extern function '{extern}' is never called"
     doc = """An extern declaration no expression calls. The fix deletes it.
 
 Bad:
@@ -597,6 +618,9 @@ class SetLiveness:
     dropped: tuple[str, ...] = ()
     written: tuple[str, ...] = ()
     read: tuple[str, ...] = ()
+    # the properties whose values reach an output, a print, a condition or the motion; the
+    # allocated ones not needed are only read by statements in LivenessFacts.dead
+    needed: tuple[str, ...] = ()
     # why each ghosted property is ghosted: "q.v at 40:28", "∇²U at 26:24", "neighbour search"
     ghost_reasons: dict = field(default_factory=dict)
     # properties written through a neighbour variable (q.F -= ...): ghosts send them back
@@ -671,6 +695,7 @@ class _Liveness:
         self.write_stmts: list = []  # (stmt, target symbols)
         self.first_read_unset: dict[tuple, ir.Node] = {}  # L007 findings
         self.block_len: dict | None = None
+        self.name_spans: dict | None = None
 
     # ---- reads of an expression, with the across-neighbour reads noted
     def _reads(self, e) -> set:
@@ -715,7 +740,14 @@ class _Liveness:
         m, prog = self.m, self.m.program
         for st in m.sets:
             self.roots.add(("prop", st, "pos"))
-        # declarations: param uses only (handled through m.sym below)
+        # initial values: a property's value is made from what its initialiser reads
+        for sname, sdecl in m.sets.items():
+            for p in sdecl.props:
+                if p.init is not None:
+                    r = self._reads(p.init)
+                    x = ("prop", sname, p.name)
+                    self.deps.setdefault(x, set()).update(r - {x})
+                    self.read_any |= r
         self.init_done: set = set()  # ("prop", set, P) written for every particle so far
         for d in prog.decls:
             if isinstance(d, ir.Init):
@@ -729,8 +761,10 @@ class _Liveness:
         self._report(live)
 
     # ---- execution-order walk: dependencies and definite writes
-    def _use(self, reads: set, node: ir.Node, through: dict) -> None:
-        """Reads at a point of execution: note those of values never set (L007)."""
+    def _use(self, reads: set, node: ir.Node, through: dict, count: bool = True) -> None:
+        """Reads at a point of execution: note those of values never set (L007).
+        ``count=False``: the implicit read of a value by its own update (``x += 1``,
+        ``∂x/∂t``), which does not make it used."""
         for x in reads:
             if x[0] == "prop":
                 if x in self.init_done or x in self.first_read_unset:
@@ -746,7 +780,8 @@ class _Liveness:
                 if c.init is None and x not in self.init_done and x not in self.first_read_unset:
                     if not through.get(x):
                         self.first_read_unset[x] = node
-        self.read_any |= reads
+        if count:
+            self.read_any |= reads
 
     def _write(self, stmt, targets, value_reads: set, ctl: frozenset):
         for t in targets:
@@ -776,7 +811,7 @@ class _Liveness:
             r = self._reads(s.value)
             targets = m.writes.get(id(s), frozenset())
             if s.op != "=":
-                self._use(set(targets), s, through)
+                self._use(set(targets), s, through, count=False)
             self._use(r, s, through)
             self._write(s, targets, r - set(targets), ctl)
             # a write through the current particle of a loop over a set
@@ -828,7 +863,8 @@ class _Liveness:
                 r = self._reads(st.rhs)
                 targets = m.writes.get(id(st), frozenset())
                 # the integrator updates the old value: the target is read, then written
-                self._use(set(targets) | r, st, through)
+                self._use(set(targets), st, through, count=False)
+                self._use(r, st, through)
                 self._write(st, targets, r - set(targets), ctl)
             return set()
         if isinstance(s, ir.Print):
@@ -901,42 +937,52 @@ class _Liveness:
         # properties
         for sname, decl in m.sets.items():
             props = m.props[sname]
-            alloc, dropped, written, read = [], [], [], []
+            alloc, dropped, written, read, needed = [], [], [], [], []
             for p, pdecl in props.items():
                 x = ("prop", sname, p)
                 if x in self.written:
                     written.append(p)
                 if x in self.read_any:
                     read.append(p)
-                if p == "pos" or x in live or (p == "id" and x in self.read_any):
+                if p == "pos" or x in live:
+                    needed.append(p)
                     alloc.append(p)
                     continue
-                if pdecl is None:
-                    continue  # id not read: runtime-internal
-                dropped.append(p)
+                if pdecl is None:  # id: allocated when read; else runtime-internal
+                    if x in self.read_any:
+                        alloc.append(p)
+                    continue
+                # Not needed. Still allocated when some statement reads it (a statement
+                # that only feeds unused values, skippable through `dead`), so that code
+                # generated without skipping dead statements stays valid.
+                if x in self.read_any:
+                    alloc.append(p)
+                else:
+                    dropped.append(p)
                 referenced = x in all_syms or x in self.roots
                 if x in self.written:
                     why = self._why_dead(x, readers, live)
-                    self.report(WrittenNeverRead(pdecl.span, what=f"property `{p}` of `{sname}`",
+                    self.report(WrittenNeverRead(self._span(pdecl), what=f"property '{p}' of '{sname}'",
                                                 why=why, data={"set": sname, "prop": p}))
                 elif not referenced:
-                    fixes = delete_lines_fix(src, pdecl, f"Remove unused property `{p}`") \
+                    fixes = delete_lines_fix(src, pdecl, f"Remove unused property '{p}'") \
                         if len(decl.props) > 1 else ()
-                    self.report(UnusedProperty(pdecl.span, prop=p, set=sname,
+                    self.report(UnusedProperty(self._span(pdecl), prop=p, set=sname,
                                               why="never used", fixes=fixes))
                 else:
                     self.report(UnusedProperty(
-                        pdecl.span, prop=p, set=sname,
+                        self._span(pdecl), prop=p, set=sname,
                         why="only read to compute values that are never used"))
             ghosted, reasons = [], {}
             for p in props:
                 x = ("prop", sname, p)
-                if x in self.across and p in alloc:
+                if x in self.across and p in alloc:  # reads in dead code too: see allocated
                     ghosted.append(p)
                     reasons[p] = self.across[x]
             facts.sets[sname] = SetLiveness(
                 allocated=tuple(alloc), ghosted=tuple(ghosted), dropped=tuple(dropped),
-                written=tuple(written), read=tuple(read), ghost_reasons=reasons,
+                written=tuple(written), read=tuple(read), needed=tuple(needed),
+                ghost_reasons=reasons,
                 ghost_written=tuple(p for p in props if ("prop", sname, p) in self.ghost_written),
             )
 
@@ -950,44 +996,46 @@ class _Liveness:
                     if sl is not None and "pos" not in sl.ghosted:
                         sl.ghosted = ("pos",) + sl.ghosted
                     if sl is not None:
-                        sl.ghost_reasons.setdefault("pos", []).append(f"neighbour search of `{nl}`")
+                        sl.ghost_reasons.setdefault("pos", []).append(f"neighbour search of '{nl}'")
             else:
                 has_contact = any(c.nlist == nl for c in m.contacts.values())
                 fixes = () if has_contact else delete_lines_fix(
-                    src, m.nlists[nl], f"Remove unused neighbour list `{nl}`")
-                self.report(UnusedNeighbourList(m.nlists[nl].span, nlist=nl, fixes=fixes))
+                    src, m.nlists[nl], f"Remove unused neighbour list '{nl}'")
+                self.report(UnusedNeighbourList(self._span(m.nlists[nl]), nlist=nl, fixes=fixes))
         facts.nlists_used = tuple(used_lists)
 
         # contacts
         used_contacts = []
         for cname, c in m.contacts.items():
             x = ("contact", cname)
-            if x in live:
+            if x in live or x in self.read_any:  # read: needed, or read by dead statements
                 used_contacts.append(cname)
+            if x in live:
+                pass
             elif x in self.written:
-                self.report(WrittenNeverRead(c.span, what=f"contact state `{cname}`",
+                self.report(WrittenNeverRead(self._span(c), what=f"contact state '{cname}'",
                                             why=self._why_dead(x, readers, live)))
             elif x not in all_syms:
-                self.report(UnusedContact(c.span, contact=cname, fixes=delete_lines_fix(
-                    src, c, f"Remove unused contact `{cname}`")))
+                self.report(UnusedContact(self._span(c), contact=cname, fixes=delete_lines_fix(
+                    src, c, f"Remove unused contact '{cname}'")))
             else:
-                self.report(UnusedContact(c.span, contact=cname))
+                self.report(UnusedContact(self._span(c), contact=cname))
         facts.contacts_used = tuple(used_contacts)
 
         # params: any read counts (they cost nothing at run time, but clutter the scene)
         used_params = {x[1] for x in all_syms if x[0] == "param"}
         for pname, p in m.params.items():
             if pname not in used_params:
-                self.report(UnusedParam(p.span, param=pname, fixes=delete_lines_fix(
-                    src, p, f"Remove unused param `{pname}`")))
+                self.report(UnusedParam(self._span(p), param=pname, fixes=delete_lines_fix(
+                    src, p, f"Remove unused param '{pname}'")))
         facts.params_used = tuple(p for p in m.params if p in used_params)
 
         # externs
         called = {c.func for c in m.extern_calls}
         for ename, ex in m.externs.items():
             if ename not in called:
-                self.report(UnusedExtern(ex.span, extern=ename, fixes=delete_lines_fix(
-                    src, ex, f"Remove unused extern `{ename}`")))
+                self.report(UnusedExtern(self._span(ex), extern=ename, fixes=delete_lines_fix(
+                    src, ex, f"Remove unused extern '{ename}'")))
         facts.externs_used = tuple(e for e in m.externs if e in called)
 
         # locals: read directly anywhere
@@ -998,12 +1046,38 @@ class _Liveness:
                 kv[1].span.line, kv[1].span.col)):
             if x not in live:
                 continue
-            what = f"property `{x[2]}` of `{x[1]}`" if x[0] == "prop" else f"contact `{x[1]}`"
-            self.report(ReadBeforeWrite(node.span, what=what))
+            what = f"property '{x[2]}' of '{x[1]}'" if x[0] == "prop" else f"contact '{x[1]}'"
+            self.report(ReadBeforeWrite(self._reader(node, x).span, what=what))
 
         # dead statements
         facts.dead = self._dead_statements(live)
         ctx.facts["liveness"] = facts
+
+    def _reader(self, stmt: ir.Node, x: tuple) -> ir.Node:
+        """The expression of ``stmt`` that reads ``x`` (the statement if none does)."""
+        parts = []
+        if isinstance(stmt, ir.Assign):
+            parts = ([stmt.target] if stmt.op != "=" else []) + [stmt.value]
+        elif isinstance(stmt, (ir.Let, ir.Column)):
+            parts = [stmt.value]
+        elif isinstance(stmt, ir.If):
+            parts = [stmt.cond]
+        for e in parts:
+            for n in expr_walk(e):
+                if x in self.m.sym.get(id(n), ()):
+                    return n
+        return stmt
+
+    def _span(self, node: ir.Node) -> Span:
+        """The span of the declared name (from resolve's symbols), else the node's."""
+        if self.name_spans is None:
+            self.name_spans = {}
+            table = self.ctx.facts.get("resolve")
+            for sym in getattr(table, "symbols", ()) or ():
+                sp = getattr(sym, "span", None)
+                if sym.node is not None and sp is not None and sp.line:
+                    self.name_spans.setdefault(id(sym.node), sp)
+        return self.name_spans.get(id(node), node.span)
 
     def _unused_locals(self) -> None:
         m, ctx = self.m, self.ctx
@@ -1014,8 +1088,8 @@ class _Liveness:
             let = b.node
             fixes = ()
             if self._pure(let.value) and self._has_siblings(let):
-                fixes = delete_lines_fix(ctx.source, let, f"Remove unused local `{b.name}`")
-            self.report(UnusedLocal(let.span, local=b.name, fixes=fixes))
+                fixes = delete_lines_fix(ctx.source, let, f"Remove unused local '{b.name}'")
+            self.report(UnusedLocal(self._span(let), local=b.name, fixes=fixes))
 
     def _pure(self, e) -> bool:
         for n in expr_walk(e):

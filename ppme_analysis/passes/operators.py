@@ -62,8 +62,8 @@ class RedundantOperator(Rule):
     name = "redundant-operator"
     severity = WARNING
     template = (
-        "`{expr}` is applied again to the same operand with nothing written in between "
-        "(first at line {line}, column {col}); it is computed once as `{derived}`"
+        "'{expr}' is applied again to the same operand with nothing written in between "
+        "(first at line {line}, column {col}); it is computed once as '{derived}'"
     )
     doc = """A differential operator (∇², ∇, ∇·, ∂/∂x) applied more than once to the same
 operand within one integrator stage (or one loop iteration), with no write to the operand
@@ -90,8 +90,8 @@ class RedundantCall(Rule):
     name = "redundant-call"
     severity = WARNING
     template = (
-        "`{expr}` is computed again with the same arguments and nothing written in between "
-        "(first at line {line}, column {col}); it is computed once as `{derived}`"
+        "'{expr}' is computed again with the same arguments and nothing written in between "
+        "(first at line {line}, column {col}); it is computed once as '{derived}'"
     )
     doc = """An expensive pure function (sqrt, cbrt, exp, log, pow, hypot, trigonometric and
 hyperbolic functions, norm, normalize, or a non-integer power) applied twice to the same
@@ -116,7 +116,7 @@ class LoopInvariant(Rule):
     code = "O003"
     name = "loop-invariant"
     severity = INFO
-    template = "`{expr}` does not change inside {loop}: it will be hoisted out of it"
+    template = "'{expr}' does not change inside {loop}: it will be hoisted out of it"
     doc = """An expression inside a particle loop, a neighbour loop, an integrator block or a
 reduction that reads nothing bound or written inside the loop (only params, constants,
 outer locals, or the outer particle inside a neighbour loop). The code generator computes
@@ -209,6 +209,13 @@ def expr_text(lines: list[str], node: ir.Node) -> str:
 
 def render(n: ir.Node) -> str:
     """A compact rendering of an expression (for nodes without a span)."""
+    try:
+        return _render(n)
+    except RecursionError:  # a hand-built, absurdly deep tree
+        return type(n).__name__
+
+
+def _render(n: ir.Node) -> str:
     if isinstance(n, ir.Num):
         v = n.value
         s = repr(int(v)) if isinstance(v, float) and v.is_integer() else repr(v)
@@ -218,23 +225,23 @@ def render(n: ir.Node) -> str:
     if isinstance(n, ir.Name):
         return n.id
     if isinstance(n, ir.Attr):
-        return f"{render(n.value)}.{n.attr}"
+        return f"{_render(n.value)}.{n.attr}"
     if isinstance(n, ir.Unary):
-        return f"{n.op}{' ' if n.op == 'not' else ''}{render(n.operand)}"
+        return f"{n.op}{' ' if n.op == 'not' else ''}{_render(n.operand)}"
     if isinstance(n, ir.BinOp):
-        return f"({render(n.left)} {n.op} {render(n.right)})"
+        return f"({_render(n.left)} {n.op} {_render(n.right)})"
     if isinstance(n, ir.Call):
-        return f"{n.func}(" + ", ".join(render(a) for a in n.args) + ")"
+        return f"{n.func}(" + ", ".join(_render(a) for a in n.args) + ")"
     if isinstance(n, ir.Diff):
         if n.op == "partial":
-            return f"∂{render(n.operand)}/∂{n.axis}"
-        return DIFF_SYMBOL.get(n.op, n.op) + render(n.operand)
+            return f"∂{_render(n.operand)}/∂{n.axis}"
+        return DIFF_SYMBOL.get(n.op, n.op) + _render(n.operand)
     if isinstance(n, ir.Reduction):
         if n.expr is None:
             return f"{n.op}({n.var} in {n.set})"
-        return f"{n.op}({render(n.expr)} for {n.var} in {n.set})"
+        return f"{n.op}({_render(n.expr)} for {n.var} in {n.set})"
     if isinstance(n, ir.IfExp):
-        return f"({render(n.then)} if {render(n.cond)} else {render(n.orelse)})"
+        return f"({_render(n.then)} if {_render(n.cond)} else {_render(n.orelse)})"
     return type(n).__name__
 
 
@@ -243,12 +250,12 @@ def loop_text(node: ir.Node) -> str:
     if isinstance(node, ir.Foreach):
         if node.neighbours_of is not None:
             nl = f", {node.nlist}" if node.nlist else ""
-            return f"`foreach {node.var} in neighbours({node.neighbours_of}{nl})`{line}"
-        return f"`foreach {node.var} in {node.set}`{line}"
+            return f"'foreach {node.var} in neighbours({node.neighbours_of}{nl})'{line}"
+        return f"'foreach {node.var} in {node.set}'{line}"
     if isinstance(node, ir.Integrate):
-        return f"`{node.method} {node.set}`{line}"
+        return f"'{node.method} {node.set}'{line}"
     if isinstance(node, ir.Reduction):
-        return f"`{node.op}(... for {node.var} in {node.set})`{line}"
+        return f"'{node.op}(... for {node.var} in {node.set})'{line}"
     return type(node).__name__
 
 
@@ -545,21 +552,22 @@ class _Operators:
         d = len(self.frames)
         # pre-order: node, whether its parent is hoisted, enclosing reductions
         stack = [(e, False, ())]
+        candidates = (ir.Call, ir.BinOp, ir.Diff)
         while stack:
             n, parent_hoisted, reds = stack.pop()
             ni = info.get(id(n))
-            if ni is None:
-                continue
-            level = self._hoist_level(ni, d, len(reds))
-            if level is not None and not parent_hoisted and ni.cost >= HOIST_MIN_COST:
+            if ni is None or ni.cost == 0 and not ni.diff:
+                continue  # a leaf or literal: nothing to hoist or merge in it
+            # a part cheaper than the threshold has no part above it either
+            level = self._hoist_level(ni, d, len(reds)) if ni.cost >= HOIST_MIN_COST else None
+            if level is not None and not parent_hoisted:
                 self._hoist(n, ni, level, d, reds)
-            if self._candidate(n, ni):
+            if isinstance(n, candidates) and self._candidate(n, ni):
                 continue  # a repeat: its parts are part of the repeat
-            if isinstance(n, ir.Attr) and id(n) in self.m.sym:
-                continue
             inner_reds = reds + (n,) if isinstance(n, ir.Reduction) else reds
+            hoisted = level is not None
             for c in reversed(expr_children(n)):
-                stack.append((c, level is not None, inner_reds))
+                stack.append((c, hoisted, inner_reds))
 
     # ---- loop invariants
     def _hoist_level(self, ni: _Info, d: int, r: int) -> int | None:

@@ -20,6 +20,7 @@ from ..syntax.rules import (  # noqa: F401  (re-exported: the P family)
     MalformedOperator,
     NestingTooDeep,
     NulByte,
+    StatementTooLong,
     SyntaxError_,
     UnclosedBracket,
     UnexpectedEOF,

@@ -21,7 +21,6 @@ Scoping rules (see docs/language.md):
 from __future__ import annotations
 
 import bisect
-import difflib
 import keyword
 import re
 from dataclasses import dataclass, replace
@@ -45,11 +44,15 @@ neighbour list, extern or builtin of that name is visible here. The message sugg
 closest visible name.
 
 Bad:
-    param dt: [s] = 1
-    timeloop step dtt for 100:
+```
+param dt: [s] = 1
+timeloop step dtt for 100:
+```
 
 Fixed:
-    timeloop step dt for 100:
+```
+timeloop step dt for 100:
+```
 """
 
 
@@ -63,14 +66,18 @@ one set (including the built-in `pos` and `id`), two locals in one block, two co
 output, two parameters of one extern, two equations for one property in one integrator.
 
 Bad:
-    particles c on grid(16, 16) in box:
-        U: scalar [1] = 1
-        U: scalar [1] = 0
+```
+particles c on grid(16, 16) in box:
+    U: scalar [1] = 1
+    U: scalar [1] = 0
+```
 
 Fixed:
-    particles c on grid(16, 16) in box:
-        U: scalar [1] = 1
-        V: scalar [1] = 0
+```
+particles c on grid(16, 16) in box:
+    U: scalar [1] = 1
+    V: scalar [1] = 0
+```
 """
 
 
@@ -83,14 +90,18 @@ block, or the value of a `let` uses the name it declares), or a param whose valu
 param declared after it.
 
 Bad:
-    foreach p in atoms:
-        p.v *= s
-        let s = 2
+```
+foreach p in atoms:
+    p.v *= s
+    let s = 2
+```
 
 Fixed:
-    foreach p in atoms:
-        let s = 2
-        p.v *= s
+```
+foreach p in atoms:
+    let s = 2
+    p.v *= s
+```
 """
 
 
@@ -103,13 +114,17 @@ class AssignmentToReadOnly(Rule):
 Params are constants of the scene; use a local or a property for a value that changes.
 
 Bad:
-    param T0: [1] = 3.0
-    init:
-        T0 = 2.0
+```
+param T0: [1] = 3.0
+init:
+    T0 = 2.0
+```
 
 Fixed:
-    init:
-        let T1 = 2.0
+```
+init:
+    let T1 = 2.0
+```
 """
 
 
@@ -121,10 +136,12 @@ class ImmobilePositionChanged(Rule):
 `immobile` (walls): the runtime neither moves nor migrates such particles.
 
 Bad:
-    particles walls on box([0, 1] x [0, 0] [m], 0.1) in box immobile:
-    ...
-    leapfrog walls:
-        ∂pos/∂t = v
+```
+particles walls on box([0, 1] x [0, 0] [m], 0.1) in box immobile:
+...
+leapfrog walls:
+    ∂pos/∂t = v
+```
 
 Fixed: drop the equation, or drop `immobile` if the set is meant to move.
 """
@@ -139,10 +156,12 @@ neighbour loop `q` ranges over every set of the neighbour list, so `q.F` needs `
 them.
 
 Bad:
-    neighbours nb of grains, walls cutoff 2 R
-    ...
-        foreach q in neighbours(p, nb):
-            q.F -= f          # walls have no F
+```
+neighbours nb of grains, walls cutoff 2 R
+...
+    foreach q in neighbours(p, nb):
+        q.F -= f          # walls have no F
+```
 
 Fixed: declare `F` on walls as well, or only update `p.F`.
 """
@@ -156,10 +175,14 @@ class UnknownProperty(Rule):
 `p.X`, listed in `print`, or advanced by an equation.
 
 Bad:
-    print c (U, W) to "gs"
+```
+print c (U, W) to "gs"
+```
 
 Fixed:
-    print c (U, V) to "gs"
+```
+print c (U, V) to "gs"
+```
 """
 
 
@@ -172,13 +195,17 @@ particle only inside an integrator block over the property's set (`rk4 c:`); els
 read it through a loop variable, `p.U` inside `foreach p in c`.
 
 Bad:
-    init:
-        U = 1
+```
+init:
+    U = 1
+```
 
 Fixed:
-    init:
-        foreach p in c:
-            p.U = 1
+```
+init:
+    foreach p in c:
+        p.U = 1
+```
 """
 
 
@@ -190,11 +217,15 @@ class NeighboursOfNonParticle(Rule):
 (or of a neighbour loop).
 
 Bad:
-    foreach q in neighbours(atoms, nb):
+```
+foreach q in neighbours(atoms, nb):
+```
 
 Fixed:
-    foreach p in atoms:
-        foreach q in neighbours(p, nb):
+```
+foreach p in atoms:
+    foreach q in neighbours(p, nb):
+```
 """
 
 
@@ -207,14 +238,18 @@ list `neighbours nb of grains, walls` finds, for each particle of its first set 
 the particles of all its sets within the cut-off.
 
 Bad:
-    neighbours nb of grains, walls cutoff 2 R
-    ...
-    foreach p in walls:
-        foreach q in neighbours(p, nb):
+```
+neighbours nb of grains, walls cutoff 2 R
+...
+foreach p in walls:
+    foreach q in neighbours(p, nb):
+```
 
 Fixed:
-    foreach p in grains:
-        foreach q in neighbours(p, nb):
+```
+foreach p in grains:
+    foreach q in neighbours(p, nb):
+```
 """
 
 
@@ -225,13 +260,17 @@ class AmbiguousNeighbourList(Rule):
     doc = """`neighbours(p)` without a list name while several lists are built for p's set.
 
 Bad:
-    neighbours near of atoms cutoff 1.2
-    neighbours far of atoms cutoff 2.5
-    ...
-        foreach q in neighbours(p):
+```
+neighbours near of atoms cutoff 1.2
+neighbours far of atoms cutoff 2.5
+...
+    foreach q in neighbours(p):
+```
 
 Fixed:
-        foreach q in neighbours(p, far):
+```
+    foreach q in neighbours(p, far):
+```
 """
 
 
@@ -243,15 +282,19 @@ class ContactOutsideNeighbourLoop(Rule):
 neighbour loop over its list.
 
 Bad:
-    contact ut: vector [m] = 0 on nb
-    ...
-    foreach p in grains:
-        ut = 0
+```
+contact ut: vector [m] = 0 on nb
+...
+foreach p in grains:
+    ut = 0
+```
 
 Fixed:
-    foreach p in grains:
-        foreach q in neighbours(p, nb):
-            ut = 0
+```
+foreach p in grains:
+    foreach q in neighbours(p, nb):
+        ut = 0
+```
 """
 
 
@@ -264,13 +307,17 @@ must stand directly in an integrator block (`euler c:`, `rk4 c:`, `leapfrog c:`,
 `verlet c:`), not in init, a plain timeloop or a foreach loop.
 
 Bad:
-    timeloop step dt for 10:
-        ∂U/∂t = -U
+```
+timeloop step dt for 10:
+    ∂U/∂t = -U
+```
 
 Fixed:
-    timeloop step dt for 10:
-        euler c:
-            ∂U/∂t = -U
+```
+timeloop step dt for 10:
+    euler c:
+        ∂U/∂t = -U
+```
 """
 
 
@@ -281,14 +328,18 @@ class EquationOnNonProperty(Rule):
     doc = """An equation advances a property of the integrated set; its target must be one.
 
 Bad:
-    param k: [1/s] = 1
-    ...
-    euler c:
-        ∂k/∂t = -k
+```
+param k: [1/s] = 1
+...
+euler c:
+    ∂k/∂t = -k
+```
 
 Fixed:
-    euler c:
-        ∂U/∂t = -k U
+```
+euler c:
+    ∂U/∂t = -k U
+```
 """
 
 
@@ -301,10 +352,14 @@ expected (`foreach p in dt`), a particle set or loop variable used as a value, a
 outside brackets, a domain where a set is expected.
 
 Bad:
-    let n = c + 1
+```
+let n = c + 1
+```
 
 Fixed:
-    let n = count(p in c) + 1
+```
+let n = count(p in c) + 1
+```
 """
 
 
@@ -315,11 +370,15 @@ class NotCallable(Rule):
     doc = """A call of a name that is not a function (builtin or extern).
 
 Bad:
-    param k: [1/s] = 1
-    let y = k(2)
+```
+param k: [1/s] = 1
+let y = k(2)
+```
 
 Fixed:
-    let y = k 2        # juxtaposition is multiplication
+```
+let y = k 2        # juxtaposition is multiplication
+```
 """
 
 
@@ -330,10 +389,14 @@ class FunctionUsedAsValue(Rule):
     doc = """A builtin or extern function named without a call.
 
 Bad:
-    let r = norm
+```
+let r = norm
+```
 
 Fixed:
-    let r = norm(rij)
+```
+let r = norm(rij)
+```
 """
 
 
@@ -346,14 +409,18 @@ would make runs depend on the number of ranks and the evaluation order. Use them
 or in a property's initial value.
 
 Bad:
-    timeloop step dt for 10:
-        foreach p in c:
-            p.U += 0.01 random()
+```
+timeloop step dt for 10:
+    foreach p in c:
+        p.U += 0.01 random()
+```
 
 Fixed:
-    init:
-        foreach p in c:
-            p.U += 0.01 random()
+```
+init:
+    foreach p in c:
+        p.U += 0.01 random()
+```
 """
 
 
@@ -366,10 +433,14 @@ class InvalidExternModule(Rule):
 generation does.
 
 Bad:
-    extern drag(v: vector [m/s]) -> vector [N] from "my-lib/forces.py"
+```
+extern drag(v: vector [m/s]) -> vector [N] from "my-lib/forces.py"
+```
 
 Fixed:
-    extern drag(v: vector [m/s]) -> vector [N] from "mylib.forces"
+```
+extern drag(v: vector [m/s]) -> vector [N] from "mylib.forces"
+```
 """
 
 
@@ -473,6 +544,7 @@ def func_span(node: ir.Call) -> ir.Span:
 
 
 def suggest(word: str, candidates) -> str | None:
+    import difflib  # only on the error path: keeps a clean lint's start-up short
     cands = [c for c in dict.fromkeys(candidates) if c and c != word]
     m = difflib.get_close_matches(word, cands, n=1, cutoff=0.6)
     return m[0] if m else None
@@ -893,15 +965,20 @@ class Resolver:
         for st in s.body:
             if isinstance(st, ir.Equation) and set_sym is not None:
                 if st.target in seen:
-                    self.report(DuplicateDefinition, self.src.find(st.span, st.target),
+                    self.report(DuplicateDefinition, self.target_span(st),
                                 what="the equation for", id=st.target, owner=f" in this {s.method} block",
                                 first=f"first at line {seen[st.target].span.line or '?'}")
                 else:
                     seen[st.target] = st
         self.block(s.body, inner, "integrate", s)
 
+    def target_span(self, s: ir.Equation) -> ir.Span:
+        """The span of U in `∂U/∂t` or, in ASCII, `d(U)/dt` (skipping the operator's d)."""
+        ascii_form = bool(s.span.line) and self.src.text.startswith("d(", self.src.offset(s.span.line, s.span.col))
+        return self.src.find(s.span, s.target, nth=1 if ascii_form and s.target == "d" else 0)
+
     def equation(self, s: ir.Equation, w: Where) -> None:
-        span = self.src.find(s.span, s.target)
+        span = self.target_span(s)
         if w.integrate is None or w.in_loop:
             owners = [n for n, props in self.table.properties.items() if s.target in props]
             if not w.quiet:

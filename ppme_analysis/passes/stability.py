@@ -1,9 +1,12 @@
 """The stability pass: time-step and neighbour-list limits the scene implies (S family).
 
 Every limit is computed from the scene's values (``ppme_analysis.scene``), named in the
-message with the values it used, and recorded in ``ctx.facts["stability"]["limits"]`` as a
-dict ``{check, rule, method, formula, values, limit, dt, ok, line}`` so ``ppme run`` can
-show it. Checks:
+message with the values it used, and recorded in ``ctx.facts["stability"]["limits"]`` so
+``ppme run`` can show it: one dict per limit with ``check`` (diffusion | collision | pair |
+ghost | cutoff), ``rule`` (its S code), ``method``, ``formula``, ``values`` (the SI scene
+values used, by name), ``limit`` (SI; None where there is none), ``dt``, ``ok``, ``line``
+and ``text`` (one line for people), plus ``t_c``, ``period``, ``width``, ``equation`` where
+they apply. ``ctx.facts["stability"]["dt"]`` is the scene's time step. Checks:
 
 - explicit diffusion: ``dt ≤ c · h²/(2·d·D)`` for each ``D ∇²X`` term of an integrator
   block (forward Euler c = 1, rk4 c = 2.785/2; leapfrog and verlet are not for diffusion);
@@ -18,9 +21,10 @@ from __future__ import annotations
 
 import contextvars
 import math
+import re
 
 from .. import ir
-from ..diagnostics import ERROR, WARNING, Rule
+from ..diagnostics import ERROR, WARNING, Fix, Rule, TextEdit
 from ..scene import POINT, Evaluator, Scene, SceneError, evaluate, ir_text
 from . import Context, Pass
 
@@ -30,7 +34,17 @@ from . import Context, Pass
 REAL_AXIS_INTERVAL = {"euler": 2.0, "rk4": 2.785}
 DEM_STEPS_PER_COLLISION = 50  # dt ≤ t_c/50: the usual DEM rule (≥ 50 steps per contact)
 PAIR_STEPS_PER_PERIOD = 20  # dt ≤ period/20 at the potential minimum (see S004's doc)
-_EVAL_ERRORS = (SceneError, ArithmeticError, ValueError, TypeError, IndexError, KeyError)
+_EVAL_ERRORS = (SceneError, ArithmeticError, ValueError, TypeError, IndexError, KeyError,
+                AttributeError, RecursionError)
+
+
+def _floor_2(x: float) -> str:
+    """``x`` rounded down to two significant figures (1.66 → 1.6, 5.84e-4 → 0.00058)."""
+    e = math.floor(math.log10(x)) - 1
+    mant = math.floor(x / 10.0**e)  # never rounded up: the fixed step stays below x
+    if mant * 10.0**e > x:
+        mant -= 1
+    return f"{mant * 10.0**e:.2g}" if e < 0 else str(mant * 10**e)
 
 
 def _g(x: float) -> str:
@@ -490,6 +504,32 @@ class _Checker:
         self.loops = _neighbour_loops(self.program)
         self.dem_loops: set[int] = set()
 
+    def dt_fix(self, limit_si: float) -> tuple[Fix, ...]:
+        """An (unsafe: it changes the physics) fix setting the time step's literal to the
+        limit rounded down to two significant figures, in the literal's own unit."""
+        sc = self.sc
+        loops = self.program.of(ir.Timeloop)
+        if not loops or not sc.dt or limit_si <= 0:
+            return ()
+        lit = loops[0].dt
+        if isinstance(lit, ir.Name):
+            node = sc._param_nodes.get(lit.id)
+            lit = node.value if node is not None else None
+        if not isinstance(lit, ir.Num) or not lit.value or lit.span is ir.NOSPAN:
+            return ()
+        lines = _SOURCE_LINES.get()
+        sp = lit.span
+        if sp.line != sp.end_line or sp.line > len(lines):
+            return ()
+        text = lines[sp.line - 1][sp.col - 1: sp.end_col - 1]
+        m = re.match(r"\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?", text)
+        if m is None:
+            return ()
+        factor = sc.dt / float(lit.value)  # SI per unit of the literal as written
+        new = _floor_2(limit_si / factor)
+        return (Fix(f"set the time step to {new} (below the limit)",
+                    (TextEdit(sp, new + text[m.end():]),), safe=False),)
+
     def record(self, **kw) -> dict:
         kw.setdefault("dt", self.sc.dt)
         kw["ok"] = kw.get("limit") is None or self.sc.dt is None or self.sc.dt <= kw["limit"]
@@ -557,10 +597,13 @@ class _Checker:
                     fact = self.record(check="diffusion", rule="S001", method=blk.method,
                                        equation=eq.target, set=blk.set, formula=formula,
                                        values={"h": hs[0] if iso else hs, "d": d, **values},
-                                       limit=limit, line=_span_line(eq))
+                                       limit=limit, line=_span_line(eq),
+                                       text=f"{blk.method} diffusion of ∂{eq.target}/∂t: dt ≤ "
+                                       f"{_g(limit)}{sc.unit('time')} = {formula} with {shown}")
                     if dt is not None and not fact["ok"]:
                         self.ctx.report(DiffusionStepTooLarge(
-                            where.span, dt=f"{_g(dt)}{sc.unit('time')}", method=blk.method,
+                            where.span, fixes=self.dt_fix(limit),
+                            dt=f"{_g(dt)}{sc.unit('time')}", method=blk.method,
                             limit=f"{_g(limit)}{sc.unit('time')}", formula=formula,
                             target=eq.target, values=shown,
                             data={"limit_si": limit, "dt_si": dt}))
@@ -569,7 +612,10 @@ class _Checker:
                     self.record(check="diffusion", rule="S002", method=blk.method,
                                 equation=eq.target, set=blk.set, formula=None,
                                 values={"h": hs[0] if iso else hs, "d": d, **values},
-                                limit=None, euler_limit=euler_limit, line=_span_line(eq))
+                                limit=None, euler_limit=euler_limit, line=_span_line(eq),
+                                text=f"{blk.method} diffusion of ∂{eq.target}/∂t: no stability "
+                                f"limit (not a method for diffusion; euler: dt ≤ "
+                                f"{_g(euler_limit)}{sc.unit('time')})")
                     self.ctx.report(IntegratorNotForDiffusion(
                         where.span, method=blk.method,
                         term=f"{label} ∇²{_src(lap_of[id(where)].operand)}", target=eq.target,
@@ -603,7 +649,7 @@ class _Checker:
             if bad:
                 fact, node, collision = min(bad, key=lambda f: f[0]["limit"])
                 self.ctx.report(CollisionStepTooLarge(
-                    node.span, dt=f"{_g(sc.dt)}{sc.unit('time')}", steps=DEM_STEPS_PER_COLLISION,
+                    node.span, fixes=self.dt_fix(fact["limit"]), dt=f"{_g(sc.dt)}{sc.unit('time')}", steps=DEM_STEPS_PER_COLLISION,
                     limit=f"{_g(fact['limit'])}{sc.unit('time')}", collision=collision,
                     data={"limit_si": fact["limit"], "dt_si": sc.dt, "t_c_si": fact["t_c"]}))
 
@@ -630,7 +676,9 @@ class _Checker:
             if speed is None:
                 self.record(check="collision", rule="S003", method="hertz", formula=None,
                             values=values, limit=None, line=_span_line(spring["node"]),
-                            note="no reference impact speed (no gravity, no initial velocity)")
+                            note="no reference impact speed (no gravity, no initial velocity)",
+                            text="Hertzian contact: no reference impact speed (no gravity, no "
+                            "initial velocity), no collision time")
                 return None
             v, v_text, v_values = speed
             K = kn / math.sqrt(c)
@@ -649,7 +697,9 @@ class _Checker:
         fact = self.record(check="collision", rule="S003",
                            method="linear" if spring["hertz"] is None else "hertz",
                            formula=formula + f"; dt ≤ t_c/{DEM_STEPS_PER_COLLISION}",
-                           values=values, t_c=t_c, limit=limit, line=_span_line(spring["node"]))
+                           values=values, t_c=t_c, limit=limit, line=_span_line(spring["node"]),
+                           text=f"DEM contact: dt ≤ t_c/{DEM_STEPS_PER_COLLISION} = "
+                           f"{_g(limit)}{sc.unit('time')}, {how}")
         return fact, spring["node"], how
 
     def _force_props(self, lp: _Loop) -> list[str]:
@@ -783,11 +833,16 @@ class _Checker:
             fact = self.record(check="pair", rule="S004", method="potential minimum",
                                formula=f"2π·sqrt({m_label}/k)/{PAIR_STEPS_PER_PERIOD}, "
                                "k = -dF/dr at r_min", values={"r_min": r_min, "k": k, **used},
-                               period=period, limit=limit, line=_span_line(lp.loop))
+                               period=period, limit=limit, line=_span_line(lp.loop),
+                               text=f"pair force: dt ≤ period/{PAIR_STEPS_PER_PERIOD} = "
+                               f"{_g(limit)}{sc.unit('time')}, period 2π·sqrt({m_label}/k) = "
+                               f"{_g(period)}{sc.unit('time')} at the potential minimum r_min = "
+                               f"{_g(r_min)}{sc.unit('length')}, k = {_g(k)}{sc.unit('stiffness')}")
             if sc.dt is not None and not fact["ok"]:
                 vals = ", ".join(f"{n} = {_g(v)}" for n, v in used.items())
                 self.ctx.report(PairStepTooLarge(
-                    lp.loop.span, dt=f"{_g(sc.dt)}{sc.unit('time')}", steps=PAIR_STEPS_PER_PERIOD,
+                    lp.loop.span, fixes=self.dt_fix(limit), dt=f"{_g(sc.dt)}{sc.unit('time')}",
+                    steps=PAIR_STEPS_PER_PERIOD,
                     limit=f"{_g(limit)}{sc.unit('time')}", r_min=f"{_g(r_min)}{sc.unit('length')}",
                     k=f"{_g(k)}{sc.unit('stiffness')}", mass=m_label,
                     period=f"{_g(period)}{sc.unit('time')}", values=vals,
@@ -817,7 +872,9 @@ class _Checker:
                 self.record(check="ghost", rule="S007", method="minimum image",
                             formula="cutoff + skin ≤ L/2", values={
                                 "cutoff": nb.cutoff, "skin": nb.skin or 0.0, "L": ext},
-                            limit=ext / 2, dt=None, width=width, line=_span_line(decl))
+                            limit=ext / 2, dt=None, width=width, line=_span_line(decl),
+                            text=f"ghosts of {decl.name}: cut-off + skin = {_g(width)}{L} "
+                            f"{'≤' if ok else '>'} L/2 = {_g(ext / 2)}{L}")
                 self.limits[-1]["ok"] = ok
                 if not ok:
                     where = decl.cutoff.span
@@ -836,10 +893,14 @@ class _Checker:
             if nb is None or nb.cutoff is None:
                 continue
             for test, reach, text in _interaction_ranges(lp, sc):
+                ok = reach <= nb.cutoff * (1 + 1e-9)
                 self.record(check="cutoff", rule="S005", method="interaction range",
                             formula="range ≤ cutoff", values={"range": reach, "cutoff": nb.cutoff},
-                            limit=nb.cutoff, dt=None, line=_span_line(test))
-                self.limits[-1]["ok"] = reach <= nb.cutoff * (1 + 1e-9)
+                            limit=nb.cutoff, dt=None, line=_span_line(test),
+                            text=f"interaction range {_g(reach)}{sc.unit('length')} ({text}) "
+                            f"{'≤' if ok else '>'} cut-off {_g(nb.cutoff)}{sc.unit('length')} of "
+                            f"{lp.nlist.name}")
+                self.limits[-1]["ok"] = ok
                 if not self.limits[-1]["ok"]:
                     L = sc.unit("length")
                     self.ctx.report(CutoffBelowInteractionRange(

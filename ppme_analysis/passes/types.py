@@ -33,16 +33,20 @@ from .resolve import attr_span, sub_expressions
 class VectorScalarMix(Rule):
     code = "T001"
     name = "vector-scalar-mix"
-    template = "cannot {verb} {left} and {right}{hint}"
+    template = "cannot {operation}{hint}"
     doc = """Adding or subtracting a vector and a number: a scalar has no direction to add
 along. Usually a factor is missing (a unit vector) or a norm was meant.
 
 Bad:
-    let rij = p.pos - q.pos
-    let d = rij - 2 R
+```
+let rij = p.pos - q.pos
+let d = rij - 2 R
+```
 
 Fixed:
-    let d = norm(rij) - 2 R
+```
+let d = norm(rij) - 2 R
+```
 """
 
 
@@ -53,10 +57,14 @@ class VectorComparison(Rule):
     doc = """Vectors are not ordered, and `==` of floating-point vectors is rarely meant.
 
 Bad:
-    if rij < rc:
+```
+if rij < rc:
+```
 
 Fixed:
-    if norm(rij) < rc:
+```
+if norm(rij) < rc:
+```
 """
 
 
@@ -69,10 +77,14 @@ written `*` (write `·` or `×`), a vector divided by a vector, a power of a vec
 of numbers, arithmetic on booleans, `min`/`max` reductions of vectors.
 
 Bad:
-    let e = 0.5 m p.v * p.v
+```
+let e = 0.5 m p.v * p.v
+```
 
 Fixed:
-    let e = 0.5 m p.v · p.v
+```
+let e = 0.5 m p.v · p.v
+```
 """
 
 
@@ -85,10 +97,14 @@ of a scalar, `sqrt` of a vector, `removed` of something that is not a particle s
 declared with a vector parameter given a scalar.
 
 Bad:
-    let r = norm(r2)
+```
+let r = norm(r2)
+```
 
 Fixed:
-    let r = sqrt(r2)
+```
+let r = sqrt(r2)
+```
 """
 
 
@@ -100,10 +116,14 @@ class NonBooleanCondition(Rule):
 must be booleans: a number or a vector has no truth value in ppme.
 
 Bad:
-    if rij:
+```
+if rij:
+```
 
 Fixed:
-    if norm(rij) > 0:
+```
+if norm(rij) > 0:
+```
 """
 
 
@@ -117,11 +137,15 @@ integer, an equation whose right side differs from its property, a time step tha
 scalar, a count (`for N`, `every N steps`, `grid(...)`) that is not an integer.
 
 Bad:
-    particles c on grid(16, 16) in box:
-        U: scalar [1] = vec(1, 0)
+```
+particles c on grid(16, 16) in box:
+    U: scalar [1] = vec(1, 0)
+```
 
 Fixed:
-        U: scalar [1] = 1
+```
+    U: scalar [1] = 1
+```
 """
 
 
@@ -133,11 +157,15 @@ class WrongVectorDimension(Rule):
 2-D domain, or two vectors of different dimension combined.
 
 Bad:
-    domain box = [0, 1] x [0, 1] periodic
-    param g: vector = vec(0, 0, -9.81)
+```
+domain box = [0, 1] x [0, 1] periodic
+param g: vector = vec(0, 0, -9.81)
+```
 
 Fixed:
-    param g: vector = vec(0, -9.81)
+```
+param g: vector = vec(0, -9.81)
+```
 """
 
 
@@ -149,11 +177,15 @@ class UnknownComponent(Rule):
 other names are not components, and numbers have none.
 
 Bad:
-    let r = norm(rij)
-    let rx = r.x
+```
+let r = norm(rij)
+let rx = r.x
+```
 
 Fixed:
-    let rx = rij.x
+```
+let rx = rij.x
+```
 """
 
 
@@ -164,10 +196,14 @@ class WrongArgumentCount(Rule):
     doc = """A builtin or extern function called with too many or too few arguments.
 
 Bad:
-    let a = atan2(y)
+```
+let a = atan2(y)
+```
 
 Fixed:
-    let a = atan2(y, x)
+```
+let a = atan2(y, x)
+```
 """
 
 
@@ -180,12 +216,16 @@ and ∂/∂x act on properties (fields sampled on the particles), not on locals 
 takes a scalar field, ∇· a vector field, ∂/∂z needs a third axis.
 
 Bad:
-    euler c:
-        ∂U/∂t = ∇·U
+```
+euler c:
+    ∂U/∂t = ∇·U
+```
 
 Fixed:
-    euler c:
-        ∂U/∂t = ∇²U
+```
+euler c:
+    ∂U/∂t = ∇²U
+```
 """
 
 
@@ -389,9 +429,7 @@ class Typer:
             self.report(InvalidOperand, s.span, message=f"'{s.op}' is not defined for booleans")
         elif s.op in ("+=", "-="):
             if tt.is_vector != vt.is_vector and not (tt.is_vector and zero):
-                verb = "add" if s.op == "+=" else "subtract"
-                self.report(VectorScalarMix, s.span, verb=f"{verb} (with {s.op})", left=tt.describe(),
-                            right=vt.describe(), hint="")
+                self.report(VectorScalarMix, s.span, operation=_mix_words(s.op[0], tt, vt, s.op), hint="")
             elif tt.is_vector and not T.same_shape(tt, vt) and not zero:
                 self.report(WrongVectorDimension, s.value.span,
                             message=f"{what} is {tt.describe()}, the value {vt.describe()}")
@@ -461,6 +499,14 @@ class Typer:
             types = [s.type for s in syms]
             if any(t is None for t in types):
                 return None
+            # q in a neighbour loop ranges over several sets: they must agree on the type
+            odd = next((s for s, t in zip(syms, types) if not T.same_shape(t, types[0])), None)
+            if odd is not None:
+                self.report(TypeMismatch, attr_span(n),
+                            message=f"property '{n.attr}' is {types[0].describe()} on '{syms[0].owner}' but "
+                                    f"{odd.type.describe()} on '{odd.owner}', and '{n.value.id}' ranges over both"
+                            if isinstance(n.value, ir.Name) else f"property '{n.attr}' differs between sets")
+                return None
             return types[0]
         base = n.value
         if isinstance(base, ir.Name):
@@ -529,8 +575,7 @@ class Typer:
             if a.is_vector and b.is_vector:
                 return self.same_dim(n, a, b, "add" if op == "+" else "subtract")
             if a.is_vector or b.is_vector:
-                verb = "add" if op == "+" else "subtract"
-                self.report(VectorScalarMix, n.span, verb=verb, left=a.describe(), right=b.describe(),
+                self.report(VectorScalarMix, n.span, operation=_mix_words(op, a, b),
                             hint="; norm() gives the length of a vector")
                 return None
             return T.join_numeric(a, b)
@@ -732,6 +777,14 @@ class Typer:
         self.report(TypeMismatch, n.span,
                     message=f"the branches of the if-expression differ: {a.describe()} and {b.describe()}")
         return None
+
+
+def _mix_words(op: str, left: T.Type, right: T.Type, spelled: str | None = None) -> str:
+    """'add a scalar to a 2-component vector', 'subtract a vector from a scalar'."""
+    how = f" with '{spelled}'" if spelled else ""
+    if op == "+":
+        return f"add {right.describe()} to {left.describe()}{how}"
+    return f"subtract {right.describe()} from {left.describe()}{how}"
 
 
 def _article(w: str) -> str:

@@ -29,6 +29,7 @@ names, through a cache (``ppme_analysis.unitdb``), so a warm lint never imports 
 
 from __future__ import annotations
 
+import gc
 import re
 from collections import Counter
 from fractions import Fraction
@@ -542,16 +543,6 @@ def _bare_literal(e) -> bool:
     return False
 
 
-def _literal_nums(e):
-    stack = [e]
-    while stack:
-        n = stack.pop()
-        if isinstance(n, ir.Num):
-            yield n
-        else:
-            stack.extend(n.children())
-
-
 def _is_sum(e) -> bool:
     return isinstance(e, ir.BinOp) and (e.op == "+" or e.op == "-")
 
@@ -600,11 +591,17 @@ class UnitsPass(Pass):
         if program is None:
             return
         inf = _Inference(ctx)
+        # The pass allocates many small objects and no cycles; a full collection would
+        # walk the whole IR again and again, so the collector waits until the end.
+        gc_was_on = gc.isenabled()
+        gc.disable()
         try:
             inf.run(program)
         except RecursionError:
             pass  # statements nested beyond Python's stack: the parser reports the nesting
         finally:
+            if gc_was_on:
+                gc.enable()
             inf.db.save()
 
 
@@ -619,6 +616,7 @@ class _Inference:
         self.terms: dict[int, object] = {}  # id(expr) -> term
         self.nodes: list = []  # every evaluated expr (kept alive for the ids)
         self.pending_nodes: list = []  # evaluated exprs whose term is not a plain Dim yet
+        self._symcache: dict[int, object] = {}  # id(Symbol) -> term (symbols outlive the pass)
         self.params: dict[str, object] = {}
         self.param_nodes: dict[str, ir.Param] = {}
         self.props: dict[tuple[str, str], object] = {}
@@ -880,24 +878,26 @@ class _Inference:
                 if u is not None:
                     factor = u.scale
             self._eval(value)
-            for n in _literal_nums(value):
-                n.ann["si_factor"] = factor
-                self.terms[id(n)] = target
-            self.terms[id(value)] = target
-            if isinstance(value, ir.Call):
-                self.terms[id(value)] = target
-            for n in value.walk():
-                if isinstance(n, ir.Unary):
-                    self.terms[id(n)] = target
+            for n in value.walk():  # the literal, its signs, its vec(): the declared unit
+                self._set_term(n, target)
+                if isinstance(n, ir.Num):
+                    n.ann["si_factor"] = factor
             return
         self._expect(value, target, label, "U002")
+
+    def _set_term(self, n, t) -> None:
+        self.terms[id(n)] = t
+        if t.__class__ is Dim:
+            n.ann["dim"] = t
+        else:
+            n.ann.pop("dim", None)
+            self.pending_nodes.append(n)
 
     def _bound(self, bound: ir.Expr, length, what: str) -> None:
         if _bare_literal(bound):
             self._eval(bound)
             for n in bound.walk():
-                if isinstance(n, ir.Expr):
-                    self.terms[id(n)] = length
+                self._set_term(n, length)
             return
         self._expect(bound, length, what, "U009", {"what": what})
 
@@ -1071,63 +1071,91 @@ class _Inference:
         BinOp, Unary, IfExp, Reduction = ir.BinOp, ir.Unary, ir.IfExp, ir.Reduction
         Num, Name = ir.Num, ir.Name
         pending = self.pending_nodes
+        symcache = self._symcache
+        tget = terms.get
+        Attr = ir.Attr
+        # Hot loop: the common node kinds are handled inline (a 10,000-line program has
+        # some 60,000 expression nodes and the linter's budget is half a second for all).
         while stack:
             node, done, exp, in_sum = stack.pop()
+            c = node.__class__
             if done:
-                c = node.__class__
-                if c is BinOp and node.op == "*":  # the most common node: inline
-                    a = terms.get(id(node.left), ERR)
-                    b = terms.get(id(node.right), ERR)
-                    r = a * b if a.__class__ is Dim and b.__class__ is Dim else t_mul(a, b)
+                if c is BinOp:
+                    op = node.op
+                    a = tget(id(node.left), ERR)
+                    b = tget(id(node.right), ERR)
+                    if a.__class__ is Dim and b.__class__ is Dim:
+                        if op == "*" or op == "·" or op == "×":
+                            r = a * b
+                        elif op == "+" or op == "-":
+                            r = a
+                        elif op == "/":
+                            r = a / b
+                        else:
+                            r = self._binop(node, a, b)
+                    else:
+                        r = self._binop(node, a, b)
+                elif c is Unary and node.op != "not":
+                    r = tget(id(node.operand), ERR)
                 else:
                     r = rule(node)
                     if c is Reduction:
                         self.particle_vars.pop()
-                terms[id(node)] = r
-                nodes.append(node)
-                if r.__class__ is Dim:
-                    node.ann["dim"] = r
-                else:
-                    pending.append(node)
-                continue
-            c = node.__class__
-            if c is Num or c is Name:  # leaves: no second visit
+            elif c is Name:  # leaves: no second visit
+                sym = node.ann.get("symbol")
+                r = symcache.get(id(sym)) if sym is not None else None
+                if r is None:
+                    r = self._name(node)
+                    if sym is not None and sym.kind != "local":
+                        symcache[id(sym)] = r
+            elif c is Num:
                 r = rule(node)
-                terms[id(node)] = r
-                nodes.append(node)
-                if r.__class__ is Dim:
-                    node.ann["dim"] = r
-                else:
-                    pending.append(node)
+            else:
+                stack.append((node, True, None, False))
+                if c is BinOp:
+                    op = node.op
+                    if op == "+" or op == "-":
+                        if not in_sum:
+                            sums.append((node, exp))
+                        stack.append((node.right, False, None, True))
+                        stack.append((node.left, False, None, True))
+                        continue
+                    if exp is not None and not in_sum:
+                        direct.append((node, exp))
+                    stack.append((node.right, False, None, False))
+                    stack.append((node.left, False, None, False))
+                    continue
+                if c is Unary and (node.op == "-" or node.op == "+"):
+                    stack.append((node.operand, False, exp, in_sum))
+                    continue
+                if c is IfExp:
+                    if in_sum:
+                        exp = None  # a term of a sum: checked as a whole against the sum
+                    if exp is None:
+                        ifs.append(node)
+                    stack.append((node.orelse, False, exp, False))
+                    stack.append((node.then, False, exp, False))
+                    stack.append((node.cond, False, None, False))
+                    continue
                 if exp is not None and not in_sum:
                     direct.append((node, exp))
+                if c is Reduction:
+                    self.particle_vars.append({node.var: (node.set,)})
+                elif c is Attr:
+                    sym = node.ann.get("symbol")
+                    if sym is not None and sym.kind == "property":
+                        continue  # p.U: the property's unit, p itself is not a quantity
+                for k in reversed(self._kids(node)):
+                    stack.append((k, False, None, False))
                 continue
-            stack.append((node, True, None, False))
-            if c is BinOp and (node.op == "+" or node.op == "-"):
-                if not in_sum:
-                    sums.append((node, exp))
-                stack.append((node.right, False, None, True))
-                stack.append((node.left, False, None, True))
-                continue
-            if c is Unary and (node.op == "-" or node.op == "+"):
-                stack.append((node.operand, False, exp, in_sum))
-                continue
-            if c is IfExp:
-                if in_sum:
-                    exp = None  # a term of a sum: checked as a whole against the sum
-                if exp is None:
-                    ifs.append(node)
-                stack.append((node.orelse, False, exp, False))
-                stack.append((node.then, False, exp, False))
-                stack.append((node.cond, False, None, False))
-                continue
+            terms[id(node)] = r
+            nodes.append(node)
+            if r.__class__ is Dim:
+                node.ann["dim"] = r
+            else:
+                pending.append(node)
             if exp is not None and not in_sum:
                 direct.append((node, exp))
-            if c is Reduction:
-                self.particle_vars.append({node.var: (node.set,)})
-            kids = self._kids(node)
-            for k in reversed(kids):
-                stack.append((k, False, None, False))
         checks = self.checks
         for node, exp in sums:
             leaves = _sum_leaves(node)
@@ -1191,7 +1219,7 @@ class _Inference:
         if c is ir.Name:
             return self._name(n)
         if c is ir.BinOp:
-            return self._binop(n)
+            return self._binop(n, self._t(n.left), self._t(n.right))
         if c is ir.Attr:
             return self._attr(n)
         if c is ir.Unary:
@@ -1303,9 +1331,8 @@ class _Inference:
             return self._t(base)
         return ERR
 
-    def _binop(self, n: ir.BinOp):
+    def _binop(self, n: ir.BinOp, a, b):
         op = n.op
-        a, b = self._t(n.left), self._t(n.right)
         if op == "*" or op == "·" or op == "×":
             return t_mul(a, b)
         if op == "/":

@@ -36,6 +36,7 @@ GRAMMAR_PATH = Path(__file__).with_name("ppme.lark")
 MAX_PAREN_DEPTH = 100  # open ( and [ at once
 MAX_INDENT_DEPTH = 50  # nested blocks
 MAX_EXPR_DEPTH = 150  # IR expression tree depth (passes may walk expressions recursively)
+MAX_LINE_TOKENS = 5000  # tokens in one logical line: bounds the time spent on junk
 
 _SUPERSCRIPT_DIGITS = {c: i for i, c in enumerate("⁰¹²³⁴⁵⁶⁷⁸⁹")}
 _UNICODE_CMP = {"≤": "<=", "≥": ">=", "≠": "!="}
@@ -55,8 +56,8 @@ _INFIX_PREC = {
 def _misplaced_prefix(op: str, ops) -> str:
     after = ops[-1][2] if ops else ""
     if op == "not":
-        return f"'not' cannot stand here (after '{after}'); write ({after} (not ...)) with parentheses"
-    return f"'{op}' cannot follow '{after}' here"
+        return f"'not' cannot follow '{after}' without parentheses: write a {after} (not b)"
+    return f"'{op}' cannot follow '{after}' without parentheses: write {after}({op}a)"
 _REDUCTIONS = ("sum", "mean", "min", "max")
 
 
@@ -131,6 +132,7 @@ class PpmeLexer(Lexer):
                 v = t.pattern.value
                 (self.keywords if v.isidentifier() else self.punct)[v] = t.name
         self.line0 = 0
+        self.top_level = True  # parsing items (not an expression): the first line starts at column 1
         self.open_stack: list[Tok] = []
         self.last_real: Tok | None = None
 
@@ -149,6 +151,14 @@ class PpmeLexer(Lexer):
         levels = [0]
         line = 1 + self.line0
         line_start = pos  # index of the first character of the current line
+        line_tokens = 0
+        if self.top_level:
+            m = _MASTER.match(text, pos)
+            if m is not None and m.lastgroup == "WS":
+                after = _MASTER.match(text, m.end())
+                if after is not None and after.lastgroup != "NL":
+                    col = m.end() - pos + 1
+                    raise _Abort(R.BadIndentation(ir.Span(line, col, line, col + 1), detail="unexpected indentation at the top level"))
         while pos < end:
             m = match(text, pos)
             if m is None:
@@ -173,6 +183,7 @@ class PpmeLexer(Lexer):
                 pos = nxt
                 if opened:
                     continue
+                line_tokens = 0
                 tok = Tok("_NL", value, nl_line, nl_col, line, nxt - line_start + 1, m.start(), nxt)
                 yield tok
                 indent_str = value[value.rfind("\n") + 1 :]
@@ -192,6 +203,9 @@ class PpmeLexer(Lexer):
                             detail=f"this line is indented {indent} columns, which matches no enclosing block",
                         ))
                 continue
+            line_tokens += 1
+            if line_tokens > MAX_LINE_TOKENS:
+                raise _Abort(R.StatementTooLong(ir.Span(line, col, line, col + len(value)), limit=MAX_LINE_TOKENS))
             acc = states[stack[-1]]
             if kind == "WORD":
                 typ = keywords.get(value)
@@ -476,7 +490,7 @@ class _Lower(Transformer):
                     if top == prec == 5:
                         raise _Abort(R.SyntaxError_(
                             self._tspan(x),
-                            message=f"comparisons do not chain: write (a {ops[-1][2]} b) and (b {op} c)",
+                            message=f"comparisons do not chain: write (a {ops[-1][2]} b) and (b {op} c), not a {ops[-1][2]} b {op} c",
                         ))
                     self._reduce_op(operands, ops.pop())
                 else:
@@ -718,10 +732,9 @@ class _Lower(Transformer):
         return (c[0], c[2])
 
     def pdoc(self, c):
-        for t in c:
-            if t.type == "STRING":
-                return _unescape(t.value)
-        return None
+        # (doc, the pdoc's tokens): the tokens end the set's span
+        doc = next((_unescape(t.value) for t in c if t.type == "STRING"), None)
+        return (doc, tuple(c))
 
     def prop_block(self, c):
         return tuple(x for x in c if isinstance(x, ir.Property))
@@ -749,8 +762,10 @@ class _Lower(Transformer):
     def particles(self, c):
         # "particles" NAME "on" layouts "in" NAME [IMMOBILE] pdoc _NL [prop_block]
         props = c[9] or ()
+        doc, doc_toks = c[7]
+        last = props or (doc_toks[-1] if doc_toks else None) or c[6] or c[5]
         return ir.ParticleSet(
-            c[1].value, c[3], c[5].value, c[6] is not None, props, c[7], span=self._item_span(c)
+            c[1].value, c[3], c[5].value, c[6] is not None, props, doc, span=self._cover(c[0], last)
         )
 
     def neighbours(self, c):
@@ -858,7 +873,7 @@ def _expected_words(expected, terms) -> str:
     exp = set(expected)
     words = []
     if exp & _DECL_START == _DECL_START:
-        exp -= _DECL_START
+        exp -= _DECL_START | {"_NL", "$END"}
         words.append("a declaration (module, unit, param, domain, particles, neighbours, contact, extern, init, timeloop)")
     if {"NAME", "NUMBER", "LPAR"} <= exp:
         # every token that can start an expression
@@ -915,13 +930,18 @@ def _run(text: str, line0: int, start: str, is_last: bool):
     lower.diags = []
     lower.depth = {}
     lexer.line0 = line0
+    lexer.top_level = start == "start"
     try:
         result = lark.parse(text, start=start)
         return result, lower.diags
     except _Abort as e:
         return None, lower.diags + [e.diag]
     except UnexpectedInput as e:
-        return None, lower.diags + [_syntax_diag(e, line0, lexer, st["terms"], is_last)]
+        return None, lower.diags + [_syntax_diag(e, text, line0, lexer, st["terms"], is_last)]
+    except Exception as e:  # a bug in the parser must not become a traceback for the user
+        line = line0 + 1
+        msg = f"internal parser error ({type(e).__name__}: {e}); please report it"
+        return None, lower.diags + [R.SyntaxError_(ir.Span(line, 1, line, 1), message=msg)]
     finally:
         lower.depth = {}
 
@@ -936,13 +956,17 @@ def _end_span(line0: int, lexer: PpmeLexer) -> ir.Span:
     return ir.Span(line, col, line, col)
 
 
-def _syntax_diag(e: UnexpectedInput, line0, lexer, terms, is_last) -> Diagnostic:
+def _syntax_diag(e: UnexpectedInput, text, line0, lexer, terms, is_last) -> Diagnostic:
     if not isinstance(e, UnexpectedToken):  # the lexer reports bad characters itself
         line, col = (e.line or 1), (e.column or 1)
         return R.SyntaxError_(ir.Span(line, col, line, col + 1), message=str(e).split("\n")[0])
     tok = e.token
     expected = _expected_words(e.expected, terms)
-    if tok.type == "$END" or (tok.type == "_DEDENT" and tok.line is None):
+    typ = tok.type
+    layout = typ in ("_NL", "_INDENT", "_DEDENT")
+    # only newlines, comments and dedents are left: the item (or the file) ended early
+    at_end = typ == "$END" or tok.line is None or (layout and tok.end_pos >= len(text))
+    if at_end:
         if lexer.open_stack:
             opener = lexer.open_stack[-1]
             closer = "]" if opener.type == "LSQB" else ")"
@@ -950,17 +974,19 @@ def _syntax_diag(e: UnexpectedInput, line0, lexer, terms, is_last) -> Diagnostic
         sp = _end_span(line0, lexer)
         if is_last:
             return R.UnexpectedEOF(sp, expected=expected)
+        if "_INDENT" in e.expected:
+            return R.BadIndentation(sp, detail="expected an indented block")
         return R.SyntaxError_(sp, message=f"the item ends here, incomplete; expected {expected}")
-    if tok.type in ("_INDENT", "_DEDENT"):
+    if typ in ("_INDENT", "_DEDENT"):
         sp = _after_nl(tok)
-        if tok.type == "_INDENT":
+        if typ == "_INDENT":
             return R.BadIndentation(sp, detail=f"unexpected indentation; expected {expected}")
         if "_INDENT" in e.expected:
             return R.BadIndentation(sp, detail="expected an indented block")
         return R.SyntaxError_(sp, message=f"unexpected end of block; expected {expected}")
-    if tok.type == "_NL":
+    if typ == "_NL":
         sp = ir.Span(tok.line, tok.column, tok.line, tok.column + 1)
-        if e.expected == {"_INDENT"}:
+        if "_INDENT" in e.expected:
             return R.BadIndentation(sp, detail="expected an indented block")
         return R.SyntaxError_(sp, message=f"unexpected end of line; expected {expected}")
     return R.SyntaxError_(_tok_span(tok), message=f"unexpected {_describe(tok)}; expected {expected}")

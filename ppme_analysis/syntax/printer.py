@@ -18,6 +18,9 @@ from .. import ir
 
 # Precedence levels, as in the grammar (higher binds tighter).
 IFEXP, OR, AND, NOT, CMP, ADD, MUL, UNARY, POW, PRIMARY = 1, 2, 3, 4, 5, 6, 7, 8, 9, 10
+# ∇²U, ∇U, ∇·U, √U: atoms, but their operand would swallow a following .name, so they
+# need parentheses before one (only there); every other atom is CLOSED
+CLOSED = 11
 
 _BIN_PREC = {
     "or": OR, "and": AND,
@@ -83,13 +86,17 @@ def _prec(e: ir.Expr, unicode: bool) -> int:
     t = type(e)
     if t is ir.BinOp:
         if not unicode and e.op in ("·", "×"):
-            return PRIMARY  # dot(a, b)
+            return CLOSED  # dot(a, b)
         return _BIN_PREC.get(e.op, MUL)
+    if unicode and (
+        (t is ir.Diff and e.op != "partial") or (t is ir.Call and e.func == "sqrt" and len(e.args) == 1)
+    ):
+        return PRIMARY
     if t is ir.Unary:
         return NOT if e.op == "not" else UNARY
     if t is ir.IfExp:
         return IFEXP
-    return PRIMARY
+    return CLOSED
 
 
 def _is_superscript_exp(e: ir.BinOp) -> str | None:
@@ -139,7 +146,7 @@ def _expand(e: ir.Expr, unicode: bool) -> list:
     if t is ir.Attr:
         if type(e.value) is ir.Num:  # "2.x" would lex as the number "2." and a name
             return ["(", (e.value, IFEXP), ")." + e.attr]
-        return [(e.value, PRIMARY), "." + e.attr]
+        return [(e.value, CLOSED), "." + e.attr]
     if t is ir.Unary:
         if e.op == "not":
             return ["not ", (e.operand, NOT)]

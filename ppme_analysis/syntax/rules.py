@@ -268,6 +268,24 @@ Fixed:
 """
 
 
+class StatementTooLong(Rule):
+    code = "P016"
+    name = "statement-too-long"
+    template = "more than {limit} tokens in one statement; the rest of the item is not read"
+    doc = """One statement or declaration (a logical line: newlines inside brackets do not end
+it) holds more than 5000 tokens. No scene needs that; the limit keeps every tool in bounded
+time on generated or corrupt input. Split the expression with `let`.
+
+Bad:
+
+    param a = 1 + 1 + 1 + ... (thousands of terms)
+
+Fixed:
+
+    param a = 3000
+"""
+
+
 P_RULES = (
     SyntaxError_,
     UnexpectedEOF,
@@ -284,6 +302,7 @@ P_RULES = (
     InvalidNumber,
     BadBoundaryAxis,
     UnterminatedString,
+    StatementTooLong,
 )
 
 assert all(r.severity == ERROR for r in P_RULES)

@@ -24,17 +24,24 @@ def from_ordinal(o) -> np.ndarray:
     return np.where(o < 0, _MIN64 - o, o).view(np.float64)
 
 
+def ulps(approx, truth) -> np.ndarray:
+    """Number of doubles between the two, exact (uint64: the span of doubles is 2^64)."""
+    a = ordinal(approx)
+    b = ordinal(truth)
+    au, bu = a.view(np.uint64), b.view(np.uint64)
+    with np.errstate(over="ignore"):
+        # wrapping uint64 subtraction gives the exact difference of two int64 values
+        return np.where(a >= b, au - bu, bu - au)
+
+
 def bits(approx, truth) -> np.ndarray:
     """Per-point bits of error of ``approx`` against the correctly rounded ``truth``."""
-    approx = np.asarray(approx, dtype=np.float64)
-    truth = np.asarray(truth, dtype=np.float64)
-    with np.errstate(all="ignore"):
-        d = np.abs(ordinal(approx).astype(np.float64) - ordinal(truth).astype(np.float64))
-        out = np.log2(1.0 + d)
-    out = np.where(np.isnan(approx) != np.isnan(truth), MAX_BITS, out)
-    out = np.where(np.isnan(approx) & np.isnan(truth), 0.0, out)
+    approx = np.atleast_1d(np.asarray(approx, dtype=np.float64))
+    truth = np.atleast_1d(np.asarray(truth, dtype=np.float64))
+    approx, truth = np.broadcast_arrays(approx, truth)
+    d = ulps(approx, truth).astype(np.float64)  # large spans lose low bits: harmless
+    out = np.log2(1.0 + d)
+    an, tn = np.isnan(approx), np.isnan(truth)
+    out = np.where(an != tn, MAX_BITS, out)
+    out = np.where(an & tn, 0.0, out)
     return np.minimum(out, MAX_BITS)
-
-
-def ulps(approx, truth) -> np.ndarray:
-    return np.abs(ordinal(approx).astype(np.float64) - ordinal(truth).astype(np.float64))

@@ -262,9 +262,9 @@ def _decimal(q: Fraction) -> str:
 def _prec_of(e) -> int:
     if e[0] == "num":
         s = format_number(e[1])
-        if e[1] < 0:
-            return 7
-        return 6 if "/" in s else _ATOM
+        if "/" in s:
+            return 6
+        return 7 if e[1] < 0 else _ATOM
     if e[0] in ("var", "const") or e[0] in CALLS:
         return _ATOM
     return _PREC[e[0]]

@@ -18,7 +18,13 @@ START_PREC, MAX_PREC = 80, 16384
 
 
 class Invalid(ArithmeticError):
-    """The real-valued result does not exist at this point."""
+    """The real-valued result does not exist at this point. ``at_zero``: it failed on an
+    argument that is exactly zero at the working precision, the signature of a
+    cancellation a higher precision may resolve (exp(a*eps) - 1 for tiny a*eps)."""
+
+    def __init__(self, message: str = "", at_zero: bool = False):
+        super().__init__(message)
+        self.at_zero = at_zero
 
 
 def to_double(x) -> float:
@@ -55,7 +61,7 @@ def _real(x):
 
 def _div(a, b):
     if b == 0:
-        raise Invalid("division by zero")
+        raise Invalid("division by zero", at_zero=True)
     return a / b
 
 
@@ -72,7 +78,7 @@ def _cbrt(a):
 def _log(f):
     def g(a):
         if a <= 0:
-            raise Invalid("log of a non-positive number")
+            raise Invalid("log of a non-positive number", at_zero=(a == 0))
         return f(a)
     return g
 
@@ -121,7 +127,7 @@ def _tanh(y):
 def _pow(a, b):
     if a == 0:
         if b < 0:
-            raise Invalid("0 to a negative power")
+            raise Invalid("0 to a negative power", at_zero=True)
         return mpf(1) if b == 0 else mpf(0)
     if a < 0:
         if b != int(b):
@@ -208,7 +214,9 @@ def exact(e, point: dict, memo: dict | None = None):
         args = [exact(a, point, memo) for a in e[1:]]
         try:
             out = _real(MP_OPS[op](*args))
-        except (ZeroDivisionError, ValueError) as exc:
+        except ZeroDivisionError as exc:
+            raise Invalid(str(exc), at_zero=True) from None
+        except ValueError as exc:
             raise Invalid(str(exc)) from None
         if not isinstance(out, bool) and not mpmath.isfinite(out):
             raise Invalid("infinite intermediate")
@@ -233,11 +241,11 @@ def true_value(e, point: dict) -> tuple[float, int]:
             env = {k: mpf(v) for k, v in point.items()}
             try:
                 v = to_double(exact(e, env))
-            except Invalid:
+            except Invalid as exc:
                 # exp(a*eps) - 1 is 0 at too low a precision and then divides by zero;
                 # only an operation invalid at several precisions is really invalid
                 retries += 1
-                if retries > 3:
+                if not exc.at_zero or retries > 3:
                     raise
                 prec *= 2
                 last = None

@@ -91,18 +91,20 @@ class Result:
 
 class Search:
     def __init__(self, expr, pre=None, *, seed=0, n_train=256, n_test=1024, iterations=4,
-                 time_budget=8.0, rules=None, sites=4, train=None, test=None):
+                 time_budget=8.0, rules=None, sites=4, train=None, test=None, ranges=None):
         self.t0 = time.perf_counter()
         self.original = expr
         self.pre = pre
         self.names = free_vars(expr)
-        self.ranges = ranges_from_pre(pre, self.names)
+        self.ranges = ranges or ranges_from_pre(pre, self.names)
         self.rules = rules if rules is not None else load_rules()
         self.index = by_root(self.rules)
         self.simplify = Simplifier(self.rules)
         self.iterations, self.time_budget, self.n_sites = iterations, time_budget, sites
-        self.train = train if train is not None else sample(expr, pre, n_train, seed)
-        self.test = test if test is not None else sample(expr, pre, n_test, seed + 1)
+        self.train = train if train is not None else sample(expr, pre, n_train, seed,
+                                                            ranges=self.ranges)
+        self.test = test if test is not None else sample(expr, pre, n_test, seed + 1,
+                                                         ranges=self.ranges)
         self.table: dict[tuple, np.ndarray] = {}
         self.seen: set = set()
         self.expanded: set = set()
@@ -265,7 +267,11 @@ class Search:
             alts = [self._test_alt(e) for e in pool]
             if all(a.expr != self.original for a in alts):
                 alts.append(orig)
-            best = min(alts, key=lambda a: (round(a.bits, 6), a.cost))
+            # the cheapest of the candidates as accurate as the best (a tie on the test
+            # points is noise; the cheaper formula is the better answer)
+            top = min(a.bits for a in alts)
+            tol = max(0.05, 0.02 * top)
+            best = min((a for a in alts if a.bits <= top + tol), key=lambda a: (a.cost, a.bits))
             if best.bits > orig.bits:
                 best = orig
         front = pareto(alts)
