@@ -19,7 +19,6 @@ import json
 import os
 import re
 import sys
-import tempfile
 
 from .dims import BASE_UNITS, DIMENSIONLESS, Dim, from_json, from_pint_dimensionality, to_json
 
@@ -130,6 +129,9 @@ class UnitDB:
             pass
         entries.update(self._new)
         payload = {"format": CACHE_FORMAT, "pint": self.version, "units": entries}
+        import tempfile  # only when writing: it imports random, shutil, ...
+
+        tmp = None
         try:
             folder = os.path.dirname(self.path) or "."
             os.makedirs(folder, exist_ok=True)
@@ -138,10 +140,11 @@ class UnitDB:
                 json.dump(payload, f, ensure_ascii=False, sort_keys=True)
             os.replace(tmp, self.path)  # atomic: parallel linters never read half a file
         except OSError:
-            try:
-                os.unlink(tmp)  # type: ignore[possibly-undefined]
-            except (OSError, UnboundLocalError):
-                pass
+            if tmp is not None:
+                try:
+                    os.unlink(tmp)
+                except OSError:
+                    pass
             return
         self._new.clear()
 

@@ -8,9 +8,10 @@ and runs the loop body once per block with the target set's arrays, so one list 
 sets (DEM grains see grains and immobile wall grains) without a per-pair branch.
 
 Half lists (``half=True``) apply Newton's third law within a set: an owned-owned pair
-appears once, in the list of the particle with the smaller id (an id rule, not a slot rule,
-so a pair keeps its orientation across reordering and its contact state needs no flipping).
-A pair with a ghost always appears in the owned particle's list, and the ghost is never
+appears once, found by a half stencil over the cells (the rest of i's cell column after i
+in cell order, then the columns after it), so the search scans half the volume. Which of
+the two lists holds a pair can change at a rebuild; contact state follows it
+(``ContactState.swap_sign``). A pair with a ghost always appears in the owned particle's list, and the ghost is never
 written back ("newton off" across the ghost boundary, like LAMMPS ``newton off``): each side
 of a periodic or rank boundary computes the pair for its own particle. Kernels may still
 add the reaction to a ghost slot; ghost slots are scratch and are overwritten at the next
@@ -108,17 +109,25 @@ class NeighbourList:
         return self.blocks[(source, target)]
 
     def build(self, sets: dict[str, ParticleSet], grid: CellGrid) -> None:
+        # owned slots and ghost slots are binned apart: owned pairs of a half list use a
+        # half stencil (each pair met once), ghosts always a full one (see module docstring)
         binned = {}
         for t in self.targets:
             ts = sets[t]
-            _, cstart, corder = grid.bin(ts.arrays["pos"], ts.n_total)
-            binned[t] = (cstart, ts.arrays["pos"][corder], ts.arrays["id"][corder], corder)
+            pos = ts.arrays["pos"]
+            nl = ts.n_local
+            _, cs_l, order_l = grid.bin(pos, nl)
+            _, cs_g, order_g = grid.bin(pos[nl:], ts.n_ghost)
+            order_g = order_g + nl
+            rank = np.empty(nl, np.int64)
+            rank[order_l] = np.arange(nl)
+            binned[t] = (cs_l, np.ascontiguousarray(pos[order_l]), order_l.astype(np.int32),
+                         cs_g, np.ascontiguousarray(pos[order_g]), order_g.astype(np.int32), rank)
         r2 = self.range**2
         for s in self.sources:
             ss = sets[s]
             for t in self.targets:
-                ts = sets[t]
-                cstart, cpos, cid, cslot = binned[t]
+                cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, rank = binned[t]
                 same = s == t
                 half = self.half and same
                 key = (s, t)
@@ -128,10 +137,9 @@ class NeighbourList:
                 del old
                 while True:
                     index = np.empty(cap, np.int32)  # slots < 2**31: half the bytes of int64
-                    nnz = _search(ss.arrays["pos"], ss.arrays["id"], ss.n_local,
-                                  cpos, cid, cslot, ts.n_local, cstart,
-                                  grid.lo, grid.inv_cs, grid.nc, grid.reach, r2, same, half,
-                                  start, index)
+                    nnz = _search(ss.arrays["pos"], ss.n_local, rank, cs_l, cpos_l, cslot_l,
+                                  cs_g, cpos_g, cslot_g, grid.lo, grid.inv_cs, grid.nc,
+                                  grid.reach, r2, same, half, start, index)
                     if nnz <= cap:
                         break
                     cap = int(nnz * 1.1) + 16
@@ -176,65 +184,78 @@ def _bin(pos, n, lo, inv_cs, nc, cell, start, order):
 
 
 @njit(cache=True)
-def _search(spos, sid, ns, cpos, cid, cslot, nt_local, cstart, lo, inv_cs, nc, reach, r2,
-            same, half, start, index):
-    """Candidates come from the target set copied in cell order (``cpos``), so the inner
-    loop streams memory; the three cells along the last axis are one contiguous range."""
-    dim = spos.shape[1]
+def _scan(x0, x1, x2, m0, m1, cpos, cslot, skip, r2, dim, k, index):
+    """Append the slots of cpos[m0:m1] closer than sqrt(r2) (slot ``skip`` excluded).
+    Acceptance is branch-free: about one candidate in four is kept, and a mispredicted
+    branch costs more than the test; when the range surely fits, the slot is written
+    always and kept only if accepted."""
     cap = index.size
+    if k + (m1 - m0) <= cap:
+        for m in range(m0, m1):
+            d = x0 - cpos[m, 0]
+            d2 = d * d
+            if dim > 1:
+                d = x1 - cpos[m, 1]
+                d2 += d * d
+            if dim > 2:
+                d = x2 - cpos[m, 2]
+                d2 += d * d
+            j = cslot[m]
+            index[k] = j
+            k += np.int64((d2 < r2) & (j != skip))
+    else:
+        for m in range(m0, m1):
+            d = x0 - cpos[m, 0]
+            d2 = d * d
+            if dim > 1:
+                d = x1 - cpos[m, 1]
+                d2 += d * d
+            if dim > 2:
+                d = x2 - cpos[m, 2]
+                d2 += d * d
+            j = cslot[m]
+            if d2 < r2 and j != skip:
+                if k < cap:
+                    index[k] = j
+                k += 1
+    return k
+
+
+@njit(cache=True)
+def _search(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, lo, inv_cs, nc,
+            reach, r2, same, half, start, index):
+    """Verlet list of the owned source slots against the target's owned slots (cs_l...,
+    in cell order) and ghost slots (cs_g...). Half lists: owned targets by a half stencil,
+    i.e. the rest of i's own cell and column after i in cell order, then the columns
+    after i's column; ghosts always by the full stencil."""
+    dim = spos.shape[1]
     k = 0
     for i in range(ns):
         start[i] = k
         x0 = spos[i, 0]
         x1 = spos[i, 1] if dim > 1 else 0.0
         x2 = spos[i, 2] if dim > 2 else 0.0
-        idi = sid[i]
         c0 = _cell_coord(x0, lo[0], inv_cs[0], nc[0])
         c1 = _cell_coord(x1, lo[1], inv_cs[1], nc[1]) if dim > 1 else 0
         c2 = _cell_coord(x2, lo[2], inv_cs[2], nc[2]) if dim > 2 else 0
         z_lo = max(c2 - reach, 0)
         z_hi = min(c2 + reach, nc[2] - 1)
+        skip = i if same else -1
         for a in range(max(c0 - reach, 0), min(c0 + reach + 1, nc[0])):
             for b in range(max(c1 - reach, 0), min(c1 + reach + 1, nc[1])):
                 row = (a * nc[1] + b) * nc[2]
-                m0 = cstart[row + z_lo]
-                m1 = cstart[row + z_hi + 1]
-                # acceptance is branch-free (bitwise, no short-circuit): about one candidate
-                # in four is kept and a mispredicted branch costs more than the test; when
-                # the column surely fits, the slot is written always and kept only if ok
-                if k + (m1 - m0) <= cap:
-                    for m in range(m0, m1):
-                        j = cslot[m]
-                        d = x0 - cpos[m, 0]
-                        d2 = d * d
-                        if dim > 1:
-                            d = x1 - cpos[m, 1]
-                            d2 += d * d
-                        if dim > 2:
-                            d = x2 - cpos[m, 2]
-                            d2 += d * d
-                        ok = d2 < r2
-                        if same:
-                            ok = ok & (j != i) & (not (half & (j < nt_local) & (idi > cid[m])))
-                        index[k] = j
-                        k += np.int64(ok)
-                else:
-                    for m in range(m0, m1):
-                        j = cslot[m]
-                        d = x0 - cpos[m, 0]
-                        d2 = d * d
-                        if dim > 1:
-                            d = x1 - cpos[m, 1]
-                            d2 += d * d
-                        if dim > 2:
-                            d = x2 - cpos[m, 2]
-                            d2 += d * d
-                        ok = d2 < r2
-                        if same:
-                            ok = ok & (j != i) & (not (half & (j < nt_local) & (idi > cid[m])))
-                        if ok and k < cap:
-                            index[k] = j
-                        k += np.int64(ok)
+                # owned targets
+                m0 = cs_l[row + z_lo]
+                m1 = cs_l[row + z_hi + 1]
+                if half:
+                    if a < c0 or (a == c0 and b < c1):
+                        m1 = m0  # an earlier column: the pair is in the other one's list
+                    elif a == c0 and b == c1:
+                        m0 = rank[i] + 1  # own column: only what follows i in cell order
+                k = _scan(x0, x1, x2, m0, m1, cpos_l, cslot_l, skip, r2, dim, k, index)
+                # ghost targets
+                k = _scan(x0, x1, x2, cs_g[row + z_lo], cs_g[row + z_hi + 1], cpos_g,
+                          cslot_g, -1, r2, dim, k, index)
     start[ns] = k
     return k
 

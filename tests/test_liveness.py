@@ -516,3 +516,28 @@ def test_a_name_error_does_not_cascade_into_unused_findings():
     assert ctx.facts["liveness"].params_used == ("D", "dt")
     fixed = lint(src.replace("kk U", "k U"))
     assert found(fixed) == [] and fixed.facts["liveness"].params_used == ("D", "k", "dt")
+
+
+def test_params_used_only_in_declarations_are_used():
+    src = """\
+    module decls
+    param L: [m] = 1
+    param h: [m] = 0.1
+    param n0: [1] = 4
+    param rc: [m] = 0.25
+    param U0: [1] = 2
+    param dt: [s] = 1
+    domain box = [0, L] x [0, L] [m] periodic
+    particles c on box([0, 0.5 L] x [0, 0.5 L] [m], h) + grid(n0, n0) in box:
+        U: scalar [1] = U0 + 0 pos.x / (1 [m])
+    neighbours nb of c cutoff rc skin 0.1 rc
+    timeloop step dt for 10:
+        foreach p in c:
+            foreach q in neighbours(p, nb):
+                p.U += 0 q.U
+        every 5 steps:
+            print c (U) to "d"
+    """
+    ctx = lint(src)
+    assert found(ctx) == []
+    assert ctx.facts["liveness"].params_used == ("L", "h", "n0", "rc", "U0", "dt")

@@ -523,7 +523,7 @@ def _assert_clean_diagnostics(ctx, text):
 @pytest.mark.parametrize(
     "data, code",
     [
-        (b"(" * 100_000, "P004"),
+        (b"(" * 100_000, "P001"),
         (b"param a = " + b"(" * 100_000, "P004"),
         (b"param a = " + b"1+" * 200_000, "P016"),
         (b"param a = " + b"1+" * 2000 + b"1\n", "P004"),
@@ -531,7 +531,7 @@ def _assert_clean_diagnostics(ctx, text):
         (b"param a = x" + b"^x" * 1000 + b"\n", "P004"),
         (b"param a = " + b"\xe2\x88\x87\xc2\xb2" * 1000 + b"U\n", "P004"),  # ∇²∇²∇²...U
         (b"param a = " + b"-" * 100_000 + b"1\n", "P016"),
-        (b"param a = 1 +" + b"\n    + 1" * 100_000 + b"\n", "P009"),
+        (b"param a = (1" + b"\n    + 1" * 100_000 + b")\n", "P016"),
         (b"init:\n" + b"".join(b"    " * k + b"if a:\n" for k in range(1, 80)) + b"    " * 80 + b"x = 1\n", "P004"),
         (b"param \xe9 = 1\n", "P005"),
         (b"param a = 1\x00\n", "P006"),

@@ -512,3 +512,51 @@ def test_deeply_nested_sum_does_not_crash():
     src = "param x = " + "1+" * 3000 + "1\n"
     ctx = check(src, stop_after="units")
     assert "units" in ctx.done
+
+
+def test_fix_for_a_param_with_a_kind_but_no_unit():
+    src = loop("p.v += a dt", decls="param a: vector = vec(0, 0, -9.81)\n")
+    diags = units_diags(src, info=True)
+    assert [(d.code, d.span.line) for d in diags] == [("U014", line(src, "param a"))]
+    assert diags[0].span.col == len("param ") + 1 and diags[0].span.end_col == len("param a") + 1
+    fixed = apply_edits(textwrap.dedent(src), diags[0].fixes[0].edits)
+    assert "param a: vector [m/s^2] = vec(0, 0, -9.81)\n" in fixed
+    assert [d.code for d in lint(fixed).diagnostics if d.code.startswith("U")] == []
+
+
+def test_integer_and_unused_unannotated_quantities_stay_quiet():
+    head = HEAD.replace("    s: scalar [1] = 1\n", "    s: scalar [1] = 1\n    hits: integer = 0\n")
+    src = scene("foreach p in c:", "    p.hits += 1", head=head, decls="param spare = 4\n")
+    ctx = lint(src)
+    assert [d.code for d in ctx.diagnostics if d.code.startswith("U")] == []
+    assert ctx.facts["units"]["properties"]["c"]["hits"] is DIMENSIONLESS
+
+
+def test_undetermined_property_is_a_warning():
+    head = HEAD.replace("    s: scalar [1] = 1\n", "    s: scalar [1] = 1\n    w: scalar = 0\n")
+    src = scene("every 5 steps:", '    print c (w) to "o"', head=head)
+    assert codes(src, info=True) == [("U013", line(src, "    w: scalar"))]
+
+
+def test_hint_lists_every_candidate_when_nothing_prefers_one():
+    src = loop("p.E = k R", decls="param L1: [m] = 1\n")
+    diags = units_diags(src)
+    assert [d.code for d in diags] == ["U002"]
+    assert diags[0].message == "k R is [kg m/s^2] but p.E is [kg m^2/s^2]; multiply by R or L1?"
+
+
+def test_ann_dim_on_zero_literals_takes_the_other_side():
+    src = loop("if p.E > 0:", "    p.F = vec(0, 0, 1) k R")
+    ctx = lint(src)
+    zeros = [n for n in ctx.program.walk() if isinstance(n, ir.Num) and n.value == 0 and n.span.line >= line(src, "p.E > 0")]
+    assert [z.ann.get("dim") for z in zeros] == [JOULE, DIMENSIONLESS, DIMENSIONLESS]
+
+
+def test_units_without_the_resolve_pass():
+    # the pass's own scoping gives the same answers when resolve has not run
+    src = (ROOT / "examples" / "dem_avalanche.ppme").read_text(encoding="utf-8")
+    a = check(src, stop_after="units")
+    b = check(src, stop_after="units", skip=("resolve", "types"))
+    assert [d.code for d in b.diagnostics] == []
+    assert a.facts["units"]["locals"] == b.facts["units"]["locals"]
+    assert a.facts["units"]["params"] == b.facts["units"]["params"]

@@ -153,6 +153,8 @@ class ExprEmitter:
         self.contacts: dict[str, tuple[str, str]] = {}  # contact name -> (array arg, k var)
         self.derived: list[tuple[ir.Diff, str, str]] = []  # (node, buffer arg, index)
         self.outer: dict[str, V] = {}  # driver locals visible inside the kernel
+        # properties of the loop particle kept in locals during its iteration
+        self.cached: dict[tuple[str, str, str], V] = {}
         # kernels name their locals on their own, so equal loops give equal kernels
         self.namer = Namer() if args is not None else gen.namer
         if args is not None:
@@ -214,6 +216,9 @@ class ExprEmitter:
     def prop(self, b: Binding, prop: str, node: ir.Node) -> V:
         if prop not in self.gen.allocated(b.set) and prop != "pos":
             raise CodegenError(node, f"property {prop!r} of {b.set!r} is not allocated")
+        cached = self.cached.get((b.set, b.index, prop))
+        if cached is not None:
+            return cached
         arr = self.array(b.set, prop)
         if self.gen.is_vector_prop(b.set, prop):
             return V([f"{arr}[{b.index}, {a}]" for a in range(self.gen.dim)], True)
@@ -643,11 +648,39 @@ class ModuleGen:
         em.derived = self._derived_for_loop(s, em)
         k.body.add(f"for i in range({n}):")
         with k.body.indent():
-            em.stmts(s.body)
+            # the particle's own properties that the loop writes live in locals during its
+            # iteration (written back at its end): no aliasing stores in the neighbour loop
+            written = self._written_props(s)
+            if written and self._has_neighbour_loop(s.body):
+                stores = []
+                for prop in written:
+                    v = em.prop(em.particles[s.var], prop, s)
+                    names = [f"p_{ascii_name(prop)}" + (f"_{a}" if v.vector else "")
+                             for a in range(len(v.comps))]
+                    for nm, c in zip(names, v.comps):
+                        k.body.add(f"{nm} = {c}")
+                        stores.append(f"{c} = {nm}")
+                    em.namer.used.update(names)
+                    em.cached[(s.set, "i", prop)] = V(names, v.vector)
+                em.stmts(s.body)
+                for st in stores:
+                    k.body.add(st)
+            else:
+                em.stmts(s.body)
         if self._has_neighbour_loop(s.body) or em.derived:
             driver.lines.add("self._sync()")
             self._compute_derived_for_loop(driver, s)
         driver.lines.add(k.call())
+
+    def _written_props(self, s: ir.Foreach) -> list[str]:
+        out: list[str] = []
+        for n in self._walk(s.body):
+            if isinstance(n, ir.Assign) and isinstance(n.target, ir.Attr) \
+                    and isinstance(n.target.value, ir.Name) and n.target.value.id == s.var:
+                prop = n.target.attr
+                if prop not in out and prop in self.allocated(s.set) and prop != "pos":
+                    out.append(prop)
+        return out
 
     def _visible(self, em: ExprEmitter) -> dict[str, V]:
         out = dict(em.outer)

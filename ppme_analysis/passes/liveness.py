@@ -225,6 +225,10 @@ class _ModelBuilder:
             for p in d.props:
                 if p.init is not None:
                     self._expr(p.init, inner)
+            for lay in d.layouts:  # spacings, counts, regions: params
+                for n in lay.walk():
+                    if isinstance(n, ir.Name):
+                        self._resolve_name(n, env)
             return
         # declarations hold expressions of params only (values, bounds, cut-offs, inits)
         for n in d.walk():
@@ -626,6 +630,9 @@ class SetLiveness:
     # properties written through a neighbour variable (q.F -= ...): ghosts send them back
     ghost_written: tuple[str, ...] = ()
 
+    def __getitem__(self, key: str):  # facts["liveness"].sets["c"]["allocated"] works too
+        return getattr(self, key)
+
 
 @dataclass
 class LivenessFacts:
@@ -635,6 +642,9 @@ class LivenessFacts:
     params_used: tuple[str, ...] = ()
     externs_used: tuple[str, ...] = ()
     dead: list = field(default_factory=list)  # statements the code generator skips
+
+    def __getitem__(self, key: str):
+        return getattr(self, key)
 
     def as_dict(self) -> dict:
         return {

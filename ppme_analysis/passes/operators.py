@@ -151,7 +151,7 @@ class DerivedField:
 class DerivedBlock:
     """The derived fields of one integrator block (or of a region outside integrators)."""
 
-    block: ir.Node | None  # the Integrate node; None outside integrator blocks
+    block: ir.Node | None = field(repr=False)  # the Integrate node; None outside integrators
     region: str  # "rk4 c", "timeloop", "init"
     method: str | None
     set: str | None
@@ -174,8 +174,8 @@ class RedundantGroup:
 @dataclass
 class Hoist:
     node: ir.Expr
-    level: ir.Node  # the outermost loop it moves out of (Foreach, Integrate, Reduction)
-    inner: ir.Node  # the innermost loop it is in
+    level: ir.Node = field(repr=False)  # the outermost loop it moves out of
+    inner: ir.Node = field(repr=False)  # the innermost loop it is in (Foreach/Integrate/Reduction)
     cost: int
     conditional: bool  # inside an if/every within that loop: hoisting evaluates it anyway
 
@@ -185,6 +185,9 @@ class OperatorFacts:
     derived: list[DerivedBlock] = field(default_factory=list)
     redundant: list[RedundantGroup] = field(default_factory=list)
     hoisted: list[Hoist] = field(default_factory=list)
+
+    def __getitem__(self, key: str):  # facts["operators"]["derived"] works too
+        return getattr(self, key)
 
     def fields_of(self, block: ir.Node) -> list[tuple[str, ir.Diff]]:
         for b in self.derived:

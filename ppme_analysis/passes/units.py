@@ -8,6 +8,15 @@ exception, their ``Domain.unit``/``Region.unit`` carries the factor). Every reso
 ``ir.Unit`` gets ``ann["si_factor"]`` and ``ann["dim"]`` too. ``ctx.facts["units"]`` holds
 the SI dims of every param, property, contact and local (see ``_facts``).
 
+``ctx.facts["units"]`` is a dict: ``params`` {name: Dim}, ``properties`` {set: {prop: Dim}}
+(with ``pos`` and ``id``), ``contacts`` {name: Dim}, ``locals`` {(name, line, col): Dim},
+``domains`` {name: length Dim}, ``time`` (the scene's time dimension, ``[s]`` or ``[1]``),
+``outputs`` {file: {column: Dim}}, ``externs`` {name: ([arg Dims], result Dim)},
+``user_units`` {name: Dim with its SI scale}, and ``si_factors`` {"params": {name: f},
+"properties": {set: {prop: f}}, "contacts": {name: f}}: the SI factor of each declared
+unit (1 for SI units). A Dim is None where the unit could not be determined.
+Builtins get their unit rule in ``builtins.BUILTINS[name].units`` (see ``UNIT_RULES``).
+
 How it works. Seeds are the declared units (params, properties, contacts, extern
 signatures, domains, literals with units) and the built-in quantities: ``pos`` is a length
 in its domain's unit (dimensionless when the domain has none and its bounds say nothing),
@@ -598,7 +607,8 @@ class UnitsPass(Pass):
         try:
             inf.run(program)
         except RecursionError:
-            pass  # statements nested beyond Python's stack: the parser reports the nesting
+            # statements nested beyond Python's stack: the parser reports the nesting
+            ctx.facts.setdefault("units", {})
         finally:
             if gc_was_on:
                 gc.enable()
@@ -1583,6 +1593,8 @@ class _Inference:
             node = v.node
             if v.solution is not None:
                 node.ann["dim"] = v.solution
+                if v.default is not None and v.solution is v.default:
+                    continue  # an integer counter: dimensionless goes without saying
                 fix = self._annotation_fix(v)
                 ctx.report(UnitInferred(self._name_span(v), kind=what, id=v.name, dim=str(v.solution),
                                         fixes=[fix] if fix else []))

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import re
 
-from lark import Lark, Transformer
+from lark import Lark, Transformer, Tree
 from lark.lexer import Lexer
 from lark.exceptions import UnexpectedInput, UnexpectedToken
 from lark.lexer import PatternStr
@@ -148,6 +148,7 @@ class PpmeLexer(Lexer):
         match = _MASTER.match
         opened = self.open_stack = []
         self.last_real = None
+        self.parser_state = parser_state  # for salvaging the finished items after an error
         levels = [0]
         line = 1 + self.line0
         line_start = pos  # index of the first character of the current line
@@ -924,26 +925,40 @@ class _ItemResult:
 
 def _run(text: str, line0: int, start: str, is_last: bool):
     """Parse one piece of text (the whole file, one item, or an expression) whose first
-    line is line ``line0 + 1`` of the file."""
+    line is line ``line0 + 1`` of the file. Returns (result or None, diagnostics, the
+    declarations completed before an error)."""
     st = _get()
     lark, lower, lexer = st["lark"], st["lower"], st["lexer"]
     lower.diags = []
     lower.depth = {}
     lexer.line0 = line0
     lexer.top_level = start == "start"
+    lexer.parser_state = None
     try:
         result = lark.parse(text, start=start)
-        return result, lower.diags
+        return result, lower.diags, ()
     except _Abort as e:
-        return None, lower.diags + [e.diag]
+        return None, lower.diags + [e.diag], _finished_items(lexer)
     except UnexpectedInput as e:
-        return None, lower.diags + [_syntax_diag(e, text, line0, lexer, st["terms"], is_last)]
+        return None, lower.diags + [_syntax_diag(e, text, line0, lexer, st["terms"], is_last)], _finished_items(lexer)
     except Exception as e:  # a bug in the parser must not become a traceback for the user
         line = line0 + 1
         msg = f"internal parser error ({type(e).__name__}: {e}); please report it"
-        return None, lower.diags + [R.SyntaxError_(ir.Span(line, 1, line, 1), message=msg)]
+        return None, lower.diags + [R.SyntaxError_(ir.Span(line, 1, line, 1), message=msg)], ()
     finally:
         lower.depth = {}
+        lexer.parser_state = None
+
+
+def _finished_items(lexer) -> tuple:
+    """The declarations lark had completed when the parse stopped (on its value stack)."""
+    ps = lexer.parser_state
+    if ps is None:
+        return ()
+    for v in ps.value_stack:
+        if isinstance(v, Tree) and v.data == "__start_star_0":
+            return tuple(v.children)
+    return ()
 
 
 def _end_span(line0: int, lexer: PpmeLexer) -> ir.Span:
@@ -1014,30 +1029,29 @@ def parse(text: str) -> tuple[ir.Program | None, list[Diagnostic]]:
 
 def _parse_locked(text: str):
     src = text if text.endswith("\n") else text + "\n"
-    try:
-        decls, diags = _run(src, 0, "start", True)
-    except RecursionError:  # pragma: no cover - the parser does not recurse; belt and braces
-        decls, diags = None, []
+    decls, diags, finished = _run(src, 0, "start", True)
     if decls is not None:
         prog = ir.Program(tuple(decls), span=_program_span(text))
         return prog, diags
-    # Error recovery: parse each top-level item on its own.
+    # Error recovery: keep the items parsed before the error and parse each later
+    # top-level item on its own, so one bad item does not hide errors in the others.
     lines = text.split("\n")
     pieces = _items(lines)
-    all_decls = []
-    all_diags: list[Diagnostic] = []
-    for k, (a, b) in enumerate(pieces):
+    # Resume at the piece holding the error that stopped the parse (the last diagnostic;
+    # the others are non-fatal ones found before it); the finished items end before it.
+    stop_line = diags[-1].span.line if diags else 1
+    resume = 0
+    for k, (a, _b) in enumerate(pieces):
+        if a < stop_line:  # piece k starts on line a + 1
+            resume = k
+    resume_line = pieces[resume][0] + 1 if pieces else 1
+    all_decls = [d for d in finished if d.span.end_line < resume_line]
+    all_diags: list[Diagnostic] = [d for d in diags[:-1] if d.span.line < resume_line]
+    for k in range(resume, len(pieces)):
+        a, b = pieces[k]
         chunk_lines = lines[a:b]
-        if chunk_lines and chunk_lines[0][:1] in (" ", "\t", "\f"):
-            ln = chunk_lines[0]
-            col = len(ln) - len(ln.lstrip(" \t\f")) + 1
-            all_diags.append(R.BadIndentation(ir.Span(a + 1, col, a + 1, col + 1), detail="unexpected indentation at the top level"))
-            continue
         chunk = "\n".join(chunk_lines) + "\n"
-        try:
-            decls, diags = _run(chunk, a, "start", k == len(pieces) - 1)
-        except RecursionError:  # pragma: no cover
-            decls, diags = None, []
+        decls, diags, _ = _run(chunk, a, "start", k == len(pieces) - 1)
         all_diags.extend(diags)
         if decls:
             all_decls.extend(decls)
@@ -1056,7 +1070,7 @@ def parse_expr(text: str) -> tuple[ir.Expr | None, list[Diagnostic]]:
     with _lock:
         src = text if text.endswith("\n") else text + "\n"
         try:
-            expr, diags = _run(src, 0, "expr_start", True)
+            expr, diags, _ = _run(src, 0, "expr_start", True)
         except RecursionError:  # pragma: no cover
             return None, []
         return expr, diags

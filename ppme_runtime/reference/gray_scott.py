@@ -50,7 +50,8 @@ def initial_square(c: ParticleSet, length: float, seed: int) -> None:
 @njit(cache=True)
 def rhs_fused(U, V, kU, kV, nx, ny, ihx2, ihy2, Du, Dv, F, k, rate):
     """Both right-hand sides with the 5-point stencil fused in (one pass over the grid).
-    Row loops with the periodic neighbours resolved per row keep the inner loop branch-free."""
+    Row loops with the periodic neighbours resolved per row (measured faster here than
+    splitting off the row ends or a row-wavefront of the four stages)."""
     for ix in range(nx):
         row = ix * ny
         up = ((ix - 1) % nx) * ny
@@ -111,104 +112,5 @@ class GrayScott:
                 rhs_from_laplacians(U, V, self.lapU, self.lapV, rk.k["U"], rk.k["V"], c.n_local,
                                     p.Du, p.Dv, p.F, p.k, p.rate)
             rk.stage(s, p.dt)
-        self.step_no += 1
-        self.time += p.dt
-
-
-@njit(cache=True)
-def _cell(Uin, Vin, i, up, dn, left, right, ihx2, ihy2, Du, Dv, F, k, rate):
-    u = Uin[i]
-    v = Vin[i]
-    lu = (Uin[up] - 2.0 * u + Uin[dn]) * ihx2 + (Uin[left] - 2.0 * u + Uin[right]) * ihy2
-    lv = (Vin[up] - 2.0 * v + Vin[dn]) * ihx2 + (Vin[left] - 2.0 * v + Vin[right]) * ihy2
-    uvv = rate * u * v * v
-    return Du * lu - uvv + F * (1.0 - u), Dv * lv + uvv - (F + k) * v
-
-
-@njit(cache=True)
-def _update(mode, i, ku, kv, U0, V0, AU, AV, OU, OV, c):
-    if mode == 0:  # first stage: acc = 1·k1, next input y0 + c·k1
-        AU[i] = 0.0 + 1.0 * ku
-        AV[i] = 0.0 + 1.0 * kv
-        OU[i] = U0[i] + c * ku
-        OV[i] = V0[i] + c * kv
-    elif mode == 1:  # stages 2 and 3: acc += 2·k, next input y0 + c·k
-        AU[i] = AU[i] + 2.0 * ku
-        AV[i] = AV[i] + 2.0 * kv
-        OU[i] = U0[i] + c * ku
-        OV[i] = V0[i] + c * kv
-    else:  # last stage: y0 + dt/6 (acc + k4)
-        OU[i] = U0[i] + c * (AU[i] + 1.0 * ku)
-        OV[i] = V0[i] + c * (AV[i] + 1.0 * kv)
-
-
-@njit(cache=True)
-def _stage_row(mode, Uin, Vin, U0, V0, AU, AV, OU, OV, r, nx, ny, ihx2, ihy2, c,
-               Du, Dv, F, k, rate):
-    """One row of one rk4 stage: right-hand side and stage update in the same pass; the
-    periodic ends of the row are done apart so the interior loop is branch-free (SIMD)."""
-    row = r * ny
-    up = ((r - 1) % nx) * ny
-    dn = ((r + 1) % nx) * ny
-    for iy in (0, ny - 1):
-        left = iy - 1 if iy > 0 else ny - 1
-        right = iy + 1 if iy < ny - 1 else 0
-        ku, kv = _cell(Uin, Vin, row + iy, up + iy, dn + iy, row + left, row + right,
-                       ihx2, ihy2, Du, Dv, F, k, rate)
-        _update(mode, row + iy, ku, kv, U0, V0, AU, AV, OU, OV, c)
-    for iy in range(1, ny - 1):
-        i = row + iy
-        ku, kv = _cell(Uin, Vin, i, up + iy, dn + iy, i - 1, i + 1, ihx2, ihy2, Du, Dv, F, k, rate)
-        _update(mode, i, ku, kv, U0, V0, AU, AV, OU, OV, c)
-
-
-@njit(cache=True)
-def rk4_wavefront(U, V, Y1U, Y1V, Y2U, Y2V, Y3U, Y3V, AU, AV, UN, VN, nx, ny, ihx2, ihy2, dt,
-                  Du, Dv, F, k, rate):
-    """One whole rk4 step as a wavefront over rows: at iteration t, stage 1 does its row
-    item t, stage 2 item t-2, stage 3 item t-4, the final combination item t-6. Each stage
-    starts its sweep one row earlier than the next (rows nx-3, nx-2, nx-1 and 0), so across
-    the periodic wrap every row a stage needs (r-1, r, r+1 of the stage before) is already
-    done, and the rows in flight stay in cache. Arithmetic is that of RK4.stage, in the same
-    order, so the result is bit-identical to the stage-by-stage version. Writes the new
-    state into UN, VN (U, V are read only)."""
-    h = 0.5 * dt
-    for t in range(nx + 6):
-        if t < nx:
-            _stage_row(0, U, V, U, V, AU, AV, Y1U, Y1V, (nx - 3 + t) % nx, nx, ny, ihx2, ihy2,
-                       h, Du, Dv, F, k, rate)
-        if 0 <= t - 2 < nx:
-            _stage_row(1, Y1U, Y1V, U, V, AU, AV, Y2U, Y2V, (nx - 4 + t) % nx, nx, ny, ihx2,
-                       ihy2, h, Du, Dv, F, k, rate)
-        if 0 <= t - 4 < nx:
-            _stage_row(1, Y2U, Y2V, U, V, AU, AV, Y3U, Y3V, (nx - 5 + t) % nx, nx, ny, ihx2,
-                       ihy2, dt, Du, Dv, F, k, rate)
-        if 0 <= t - 6 < nx:
-            _stage_row(2, Y3U, Y3V, U, V, AU, AV, UN, VN, t - 6, nx, ny, ihx2, ihy2, dt / 6.0,
-                       Du, Dv, F, k, rate)
-
-
-class GrayScottWavefront:
-    """The same scene stepped by ``rk4_wavefront`` (the speed baseline for the generator)."""
-
-    def __init__(self, scene: Scene, params: Params = Params()):
-        self.scene = scene
-        self.p = params
-        self.c = scene.sets["c"]
-        n = self.c.n_local
-        self.buf = [np.empty(n) for _ in range(10)]
-        self.step_no = 0
-        self.time = 0.0
-
-    def step(self) -> None:
-        c, p = self.c, self.p
-        nx, ny = c.grid_shape
-        hx, hy = c.grid_spacing
-        b = self.buf
-        rk4_wavefront(c["U"], c["V"], *b, nx, ny, 1 / hx**2, 1 / hy**2, p.dt,
-                      p.Du, p.Dv, p.F, p.k, p.rate)
-        # the new state was written into the last two buffers: swap them in
-        c.arrays["U"], b[8] = b[8], c.arrays["U"]
-        c.arrays["V"], b[9] = b[9], c.arrays["V"]
         self.step_no += 1
         self.time += p.dt

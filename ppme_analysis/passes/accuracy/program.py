@@ -84,7 +84,8 @@ class Report:
     def diff(self) -> str:
         return "".join(difflib.unified_diff(
             self.source.splitlines(keepends=True), self.new_text().splitlines(keepends=True),
-            fromfile=f"a/{self.path}", tofile=f"b/{self.path}"))
+            fromfile=self.path if self.path.startswith("/") else f"a/{self.path}",
+            tofile=self.path if self.path.startswith("/") else f"b/{self.path}"))
 
     def to_json(self) -> dict:
         return {"path": self.path, "rewrites": [r.to_json() for r in self.rewrites],
@@ -112,7 +113,9 @@ def to_tree(e: ir.Expr, leaves: dict, keys: dict) -> tuple:
     if isinstance(e, (ir.Name, ir.Attr)):
         if isinstance(e, ir.Attr) and not isinstance(e.value, (ir.Name, ir.Attr)):
             raise _Unsupported("attribute of an expression")
-        if e.ann.get("type") not in (None, ir.SCALAR):
+        ty = e.ann.get("type")
+        kind = getattr(ty, "kind", ty)  # the types pass stores a Type(kind=...) or a str
+        if kind not in (None, ir.SCALAR):
             raise _Unsupported("not a scalar")
         text = _leaf_text(e)
         if text in ("time", "step"):
@@ -273,6 +276,8 @@ def site_ranges(scene, site: Site) -> dict:
     env = {}
     b = site.block
     try:
+        if isinstance(b, ir.Integrate):
+            env.update(scene.ranges(b.set))  # bare property names of the integrated set
         if isinstance(b, ir.Foreach) and b.set in getattr(scene, "sets", {}):
             env.update(scene._particle_env(scene.sets[b.set], b.var))
         if b is not None:
@@ -343,7 +348,9 @@ def _within(r, budget, allow_if=True):
     if not ok:
         r.best, r.bits_after, r.cost_after = r.original, r.bits_before, r.cost_before
         return r
-    best = min(ok, key=lambda a: (a.bits, a.cost))
+    top = min(a.bits for a in ok)
+    tol = max(0.05, 0.02 * top)  # as accurate as the best: take the cheapest
+    best = min((a for a in ok if a.bits <= top + tol), key=lambda a: (a.cost, a.bits))
     r.best, r.bits_after, r.cost_after, r.max_bits_after = best.expr, best.bits, best.cost, best.max_bits
     return r
 

@@ -51,14 +51,20 @@ def _segment(errs: np.ndarray, penalty: float, max_segments: int):
 
 
 def infer(cands: list, errs: np.ndarray, samples, truth_expr, penalty_bits: float = 0.15,
-          max_segments: int = MAX_SEGMENTS):
+          max_segments: int = MAX_SEGMENTS, depth: int = 2, idx=None):
     """The best branched expression over ``cands`` (errs: candidates x points), or None
-    when no split beats the best single candidate by ``penalty_bits`` per point."""
-    n = errs.shape[1]
-    single = errs.sum(axis=1).min()
+    when no split beats the best single candidate by ``penalty_bits`` per point.
+
+    With ``depth`` 2 each interval may branch again on another input (Herbie branches on
+    one variable only; a quadratic's regimes depend on two of its coefficients)."""
+    if idx is None:
+        idx = np.arange(errs.shape[1])
+    sub = errs[:, idx]
+    n = sub.shape[1]
+    single = sub.sum(axis=1).min()
     best = None
     for v, col in samples.columns.items():
-        order = np.argsort(col, kind="stable")
+        order = idx[np.argsort(col[idx], kind="stable")]
         total, segs = _segment(errs[:, order], penalty_bits * n, max_segments)
         if len(segs) < 2:
             continue
@@ -71,11 +77,22 @@ def infer(cands: list, errs: np.ndarray, samples, truth_expr, penalty_bits: floa
     bounds = []
     for (c_left, end), (c_right, _) in zip(segs, segs[1:]):
         lo, hi = col[end - 1], col[end]
-        other = {k: samples.columns[k][order][end] for k in samples.columns}
+        other = {k: samples.columns[k][order[end]] for k in samples.columns}
         bounds.append(refine(cands[c_left], cands[c_right], v, lo, hi, other, truth_expr))
-    expr = cands[segs[-1][0]]
-    for (c, _), t in reversed(list(zip(segs[:-1], bounds))):
-        expr = ("if", ("<", ("var", v), num(Fraction(t))), cands[c], expr)
+    pieces = []
+    start = 0
+    for c, end in segs:
+        piece = cands[c]
+        if depth > 1 and end - start >= 24:
+            inner = infer(cands, errs, samples, truth_expr, penalty_bits, max_segments,
+                          depth - 1, order[start:end])
+            if inner is not None:
+                piece = inner
+        pieces.append(piece)
+        start = end
+    expr = pieces[-1]
+    for piece, t in reversed(list(zip(pieces[:-1], bounds))):
+        expr = ("if", ("<", ("var", v), num(Fraction(t))), piece, expr)
     return expr
 
 

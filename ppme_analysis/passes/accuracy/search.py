@@ -181,8 +181,17 @@ class Search:
         for _, _, s in scored[:8]:
             if self.out_of_time():
                 return
+            second = []
             for s2 in self.rewrites(s):
-                self.add_simplified(replace_at(cand, path, s2))
+                full = replace_at(cand, path, s2)
+                self.add_simplified(full)
+                err = self.table.get(self.simplify(full))
+                second.append((float(err.mean()) if err is not None else 99.0, full))
+            # the best second-round results also get the rational normal form: a sum
+            # over a common denominator often cancels only after expansion
+            second.sort(key=lambda t: t[0])
+            for _, full in second[:1]:
+                self.normal_forms(self.simplify(full))
 
     def series_at(self, cand, path, seconds=0.6):
         sub = at(cand, path)

@@ -184,7 +184,7 @@ def rational_forms(e, seconds: float = 0.5) -> list:
         with time_limit(seconds):
             s = to_sympy(e, {}, opaque)
             c = sp.cancel(sp.together(s))
-            forms = [c, sp.factor(c)]
+            forms = [c, sp.factor(c), sp.expand(c)]
             n, d = sp.fraction(c)
             forms.append(sp.horner(n) / sp.horner(d) if n.is_polynomial() and d.is_polynomial() else c)
             for f in forms:
