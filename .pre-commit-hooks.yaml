@@ -10,5 +10,3 @@
   entry: ppme-lint
   language: python
   files: \.ppme$
-  types: [file]
-  require_serial: false

@@ -4,6 +4,7 @@
     python bench/accuracy.py --only quad     # names containing "quad"
     python bench/accuracy.py --measure       # also numba ns/evaluation before and after
     python bench/accuracy.py --rest          # then the rest of FPBench, as a broader report
+    python bench/accuracy.py --scenes        # speed-for-accuracy table of examples/*.ppme
 
 Per benchmark: mean bits of error of the original, of our rewrite and of the benchmark's
 best `:alt` target, all on the same fresh test points (1024, uniform over the bit
@@ -67,6 +68,9 @@ def main(argv=None):
     p.add_argument("--only", action="append", default=[])
     p.add_argument("--measure", action="store_true")
     p.add_argument("--rest", action="store_true")
+    p.add_argument("--scenes", action="store_true", help="only the speed-for-accuracy table")
+    p.add_argument("--threshold", type=float, default=0.25,
+                   help="--scenes: report expressions losing more bits than this")
     p.add_argument("--json", metavar="FILE")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--samples", type=int, default=256)
@@ -75,6 +79,8 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     print(f"# load average at start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
+    if args.scenes:
+        return scenes(args)
     cores = cores_of(sorted(glob.glob(str(HAMMING / "*.fpcore"))))
     if args.only:
         cores = [(f, c) for f, c in cores if any(o in c.name for o in args.only)]
@@ -121,6 +127,49 @@ def main(argv=None):
                   flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
+
+
+DEMO = """module cancel "a scene whose rate loses bits"
+
+param F: [1/s] = 0.04     "feed rate"
+param dt: [s] = 1
+
+domain box = [0, 2.5] x [0, 2.5] [m] periodic
+
+particles c on grid(16, 16) in box:
+    U: scalar [1] = 1      "concentration"
+
+init:
+    foreach p in c:
+        p.U = 1e6 + 1e9 random()
+
+timeloop step dt for 10:
+    rk4 c:
+        ∂U/∂t = F (sqrt(U + 1) - sqrt(U))
+"""
+
+
+def scenes(args):
+    """Each example scene's expressions that lose more than ``--threshold`` bits over the
+    scene's inputs: numba ns/evaluation and bits, before and after the rewrite."""
+    from ppme_analysis.passes.accuracy.program import find_rewrites
+
+    root = Path(__file__).resolve().parent.parent
+    files = [(str(p.relative_to(root)), p.read_bytes()) for p in sorted(root.glob("examples/*.ppme"))]
+    files.append(("(demo) cancel.ppme", DEMO.encode()))
+    print(f"{'scene':22s} {'line':>4s} {'bits':>13s} {'ns/eval':>15s}  expression -> rewrite")
+    for name, data in files:
+        t = time.perf_counter()
+        rep = find_rewrites(data, name, threshold=args.threshold,
+                            options=dict(n_train=args.samples, n_test=args.test,
+                                         time_budget=args.time), measure=True)
+        if not rep.rewrites:
+            print(f"{name:22s}    -  none above {args.threshold} bits "
+                  f"({time.perf_counter() - t:.1f} s)")
+        for r in rep.rewrites:
+            print(f"{name:22s} {r.line:4d} {r.bits_before:5.2f} -> {r.bits_after:5.2f} "
+                  f"{r.ns_before:6.1f} -> {r.ns_after:6.1f}  {r.original} -> {r.rewritten}")
+    print(f"# load average at end: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

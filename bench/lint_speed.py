@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -77,15 +78,23 @@ def generated_program(lines: int) -> str:
     return "\n".join(head + body) + "\n"
 
 
+CPU_TIMES: list[float] = []  # user + system CPU seconds of each child, filled by wall()
+
+
 def wall(cmd: list[str], env=None) -> tuple[float, int, str]:
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
-    return time.perf_counter() - t0, p.returncode, p.stdout + p.stderr
+    elapsed = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    CPU_TIMES.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return elapsed, p.returncode, p.stdout + p.stderr
 
 
 def cold_runs(cmd: list[str], runs: int, env) -> list[float] | None:
     wall(cmd, env)  # warm the OS file cache (and write the .pyc files) once
     times = []
+    CPU_TIMES.clear()
     for _ in range(runs):
         t, rc, out = wall(cmd, env)
         if rc not in (0, 1):
@@ -119,7 +128,9 @@ def main(argv=None) -> int:
 def measure(args, cmd, with_pyc, no_pyc) -> int:
     # The bare interpreter's start-up, for scale (a loaded machine slows everything).
     bare = cold_runs([sys.executable, "-c", "pass"], args.runs, with_pyc)
-    print(f"python start-up alone: median {statistics.median(bare):.3f} s")
+    print(f"python start-up alone: median {statistics.median(bare):.3f} s "
+          f"(CPU {statistics.median(CPU_TIMES):.3f} s); os.getloadavg() = "
+          + ", ".join(f"{x:.1f}" for x in os.getloadavg()))
     for label, env in (("with .pyc", with_pyc), ("without .pyc", no_pyc)):
         times = cold_runs(cmd + [str(EXAMPLE)], args.runs, env)
         if times is None:
@@ -128,7 +139,7 @@ def measure(args, cmd, with_pyc, no_pyc) -> int:
         verdict = ("ok" if med <= TARGET_COLD_S else "MISSED") if env is with_pyc else "for information"
         print(f"cold ppme-lint {EXAMPLE.relative_to(ROOT)} ({label}): median {med:.3f} s over "
               f"{args.runs} runs (min {min(times):.3f}, max {max(times):.3f}); target <= "
-              f"{TARGET_COLD_S} s: {verdict}")
+              f"{TARGET_COLD_S} s: {verdict}; CPU time median {statistics.median(CPU_TIMES):.3f} s")
 
     source = generated_program(args.lines)
     n_lines = source.count("\n")
@@ -137,14 +148,15 @@ def measure(args, cmd, with_pyc, no_pyc) -> int:
 
     settings = lint.settings_for(str(ROOT / "generated.ppme"))
     lint.lint_source(EXAMPLE.read_bytes(), str(EXAMPLE), settings)  # imports and caches
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = lint.lint_source(source.encode("utf-8"), "generated.ppme", settings)
     elapsed = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     rate = n_lines / elapsed
     print(f"generated program: {n_lines} lines, {len(result.diagnostics)} findings"
           + (f" (first: {result.diagnostics[0].code} {result.diagnostics[0].message[:80]})" if result.diagnostics else ""))
-    print(f"  in process: {elapsed:.3f} s = {rate:,.0f} lines/s; target >= {TARGET_LINES_PER_S:,}: "
-          f"{'ok' if rate >= TARGET_LINES_PER_S else 'MISSED'}")
+    print(f"  in process: {elapsed:.3f} s = {rate:,.0f} lines/s (CPU {cpu:.3f} s = {n_lines / cpu:,.0f} "
+          f"lines/s); target >= {TARGET_LINES_PER_S:,}: {'ok' if rate >= TARGET_LINES_PER_S else 'MISSED'}")
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "generated.ppme")
         with open(path, "w", encoding="utf-8") as fh:

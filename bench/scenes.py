@@ -366,6 +366,121 @@ def bench_gs(n_grid, steps, np_steps):
                 numpy=theirs, peak=peak, note="fused stencil + reaction kernel")
 
 
+# ====================================================================== LAMMPS
+LAMMPS_LJ = """units lj
+atom_style atomic
+lattice fcc 0.8442
+region box block 0 {cells} 0 {cells} 0 {cells}
+create_box 1 box
+create_atoms 1 box
+mass 1 1.0
+velocity all create 3.0 87287 loop geom
+pair_style lj/cut 2.5
+pair_modify shift yes
+pair_coeff 1 1 1.0 1.0 2.5
+neighbor 0.3 bin
+neigh_modify delay 0 every {every} check {check}
+fix 1 all nve
+thermo 100
+run {warm}
+run {steps}
+"""
+
+# The Silbert law in LAMMPS units: gran/hertz/history's Hertz factor is sqrt(δ R/2) for equal
+# radii, the paper's sqrt(δ/2R): every coefficient divided by R (DESIGN.md). Walls are
+# immobile grains (type 2, no integrator, no wall-wall pairs), newton off, ghost velocities.
+LAMMPS_DEM = """units si
+atom_style sphere
+atom_modify map array
+boundary f p f
+newton off
+comm_modify vel yes
+read_data {data}
+group grains type 1
+group walls type 2
+pair_style gran/hertz/history {kn} {kt} {gn} {gt} {mu} 1
+pair_coeff * *
+neighbor {skin} bin
+neigh_modify delay 0 every 1 check yes exclude type 2 2
+fix 1 grains nve/sphere
+fix 2 grains gravity {g} vector {gx} 0 {gz}
+timestep {dt}
+thermo_modify lost ignore
+thermo 500
+run 50
+run {steps}
+"""
+
+
+def lammps_rate(text: str, count: int | None = None) -> float | None:
+    """atom-steps/s from the last 'Loop time of T on P procs for N steps with A atoms'."""
+    import re
+
+    loops = re.findall(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps with (\d+) atoms", text)
+    if not loops:
+        return None
+    t, n, atoms = loops[-1]
+    # Loop time is wall time; scale by LAMMPS's own "% CPU use" to compare CPU with CPU
+    use = re.findall(r"([0-9.]+)% CPU use", text)
+    frac = float(use[-1]) / 100 if use else 1.0
+    return (count if count is not None else int(atoms)) * int(n) / (float(t) * frac)
+
+
+def run_lammps(inp: str, workdir: str) -> str | None:
+    import shutil
+    import subprocess
+
+    exe = shutil.which("lmp") or shutil.which("lmp_serial")
+    if exe is None:
+        return None
+    path = os.path.join(workdir, "in.bench")
+    with open(path, "w") as f:
+        f.write(inp)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    out = subprocess.run([exe, "-in", path, "-log", "none"], cwd=workdir, env=env,
+                         capture_output=True, text=True, timeout=1800)
+    return out.stdout + out.stderr
+
+
+def bench_lammps(cells: int, steps: int, layers: int, dem_steps: int) -> list[str]:
+    import tempfile
+
+    lines = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for every, check, label in ((20, "no", "in.lj as distributed (every 20, check no)"),
+                                    (1, "yes", "the runtime's criterion (every 1, check yes)")):
+            out = run_lammps(LAMMPS_LJ.format(cells=cells, every=every, check=check, warm=100,
+                                              steps=steps), tmp)
+            if out is None:
+                return ["LAMMPS: no lmp executable (apt-get install lammps)"]
+            r = lammps_rate(out)
+            lines.append(f"LAMMPS lj/cut {4 * cells**3:,} atoms, {label}: "
+                         f"{r:.3e} atom-steps/s" if r else f"LAMMPS LJ failed:\n{out[-2000:]}")
+        p = dem.Params()
+        scene = dem.avalanche_scene(p, layers=layers)
+        g, w = scene["grains"], scene["walls"]
+        data = os.path.join(tmp, "dem.data")
+        d = scene.domain
+        rows = [(1, q) for q in g.local("pos")] + [(2, q) for q in w.local("pos")]
+        with open(data, "w") as f:
+            f.write(f"DEM avalanche\n\n{len(rows)} atoms\n2 atom types\n\n"
+                    f"-0.2 {d.hi[0] + 0.2} xlo xhi\n0 {d.hi[1]} ylo yhi\n-0.2 {d.hi[2] + 0.2} zlo zhi\n\n"
+                    "Atoms # sphere\n\n")
+            dens = p.m / (4 / 3 * math.pi * p.R**3)
+            for k, (typ, q) in enumerate(rows, 1):
+                f.write(f"{k} {typ} {2 * p.R!r} {float(dens)!r} {float(q[0])!r} {float(q[1])!r} "
+                        f"{float(q[2])!r}\n")
+        gvec = p.gravity / p.g
+        out = run_lammps(LAMMPS_DEM.format(data=data, kn=p.kn / p.R, kt=p.kt / p.R, gn=p.gn / p.R,
+                                           gt=p.gt / p.R, mu=p.mu, skin=p.skin_factor * p.R,
+                                           g=p.g, gx=gvec[0], gz=gvec[2], dt=p.dt,
+                                           steps=dem_steps), tmp)
+        r = lammps_rate(out or "", count=g.n_local)
+        lines.append(f"LAMMPS gran/hertz/history {g.n_local:,} grains + {w.n_local:,} walls: "
+                     f"{r:.3e} grain-steps/s" if r else f"LAMMPS DEM failed:\n{(out or '')[-2000:]}")
+    return lines
+
+
 def validate() -> None:
     """The numpy versions are the same scenes: compare them with the runtime (small sizes)."""
     s = lj.make_scene(cells=5)
@@ -404,6 +519,7 @@ def main(argv=None):
     ap.add_argument("--scene", choices=["lj", "dem", "gs", "all"], default="all")
     ap.add_argument("--steps", type=int, default=None, help="timed steps of the runtime version")
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
+    ap.add_argument("--lammps", action="store_true", help="also run LAMMPS (lmp) on the same LJ and DEM setups")
     a = ap.parse_args(argv)
     validate()
     rows = []
@@ -420,6 +536,9 @@ def main(argv=None):
         print(f"{r['scene']:58s} {r['ours']:14.3e} {r['numpy']:12.3e} {r['ours'] / r['numpy']:6.1f}x "
               f"{r['peak'] / r['n']:10.0f} B   ({r['note']})")
     print("\n(process CPU time on one core; peak = tracemalloc peak over setup + a few steps)")
+    if a.lammps:
+        for line in bench_lammps(5 if q else 20, 50 if q else 500, 3 if q else 12, 50 if q else 1000):
+            print(line)
     return rows
 
 

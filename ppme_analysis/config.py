@@ -305,6 +305,15 @@ class RuleSelection:
             out += list(layer.select or ()) + list(layer.extend_select) + list(layer.ignore)
         return out
 
+    def explicit_selectors(self) -> list[str]:
+        """Every select/extend-select entry that names codes (not ``ALL``)."""
+        return [
+            s
+            for layer in self.layers
+            for s in list(layer.select or ()) + list(layer.extend_select)
+            if s != ALL
+        ]
+
     def explicitly_selects_family(self, letter: str) -> bool:
         """True when some select/extend-select names a code of this family (``A``, ``A0``,
         ``A001``), so the pass that reports it must run."""

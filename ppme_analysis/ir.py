@@ -39,6 +39,9 @@ class Span:
 
 NOSPAN = Span(0, 0, 0, 0)
 
+# the content fields of each node class, looked up once (passes walk the tree a lot)
+_CHILD_FIELDS: dict[type, tuple[str, ...]] = {}
+
 
 def _span() -> Span:
     return field(default=NOSPAN, compare=False, repr=False, kw_only=True)
@@ -55,10 +58,12 @@ class Node:
 
     def children(self) -> Iterator["Node"]:
         """The direct child nodes, in source order."""
-        for f in fields(self):
-            if f.name in ("span", "ann"):
-                continue
-            v = getattr(self, f.name)
+        names = _CHILD_FIELDS.get(type(self))
+        if names is None:
+            names = _CHILD_FIELDS[type(self)] = tuple(
+                f.name for f in fields(self) if f.name not in ("span", "ann"))
+        for name in names:
+            v = getattr(self, name)
             if isinstance(v, Node):
                 yield v
             elif isinstance(v, tuple):

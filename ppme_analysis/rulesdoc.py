@@ -23,6 +23,7 @@ FAMILIES = {
     "S": "Numerical stability",
     "L": "Liveness",
     "A": "Floating-point accuracy",
+    "G": "Code generation",
 }
 
 DEFAULT_OUTPUT = Path(__file__).resolve().parent.parent / "docs" / "rules.md"
@@ -56,8 +57,9 @@ def render(rule_classes) -> str:
         "name. Select or ignore rules by code prefix (`--select U`, `--ignore U001`, or "
         "`[tool.ppme.lint]` in `pyproject.toml`); silence one line with `# noqa: CODE`. "
         "Errors and warnings are reported by default; info findings with `--show-info` or "
-        "when selected by code. The `A` family runs only when selected (`--extend-select A`, "
-        "or in the file itself: a comment line `# ppme-lint: extend-select = A`).",
+        "when selected by code. The `A` (accuracy) and `G` (code generation) families run only when selected "
+        "(`--extend-select A`, or in the file itself: a comment line "
+        "`# ppme-lint: extend-select = A`); `ppme compile` and `ppme run` report `G` findings.",
         "",
         "| code | name | severity | summary |",
         "| --- | --- | --- | --- |",

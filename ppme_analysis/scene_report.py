@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from . import ir
 from .passes import Context
-from .passes.operators import DIFF_SYMBOL, expr_text, loop_text
+from .passes.operators import expr_text, loop_text
 
 _NONE = "none"
 
@@ -107,4 +107,4 @@ def _stmt_text(lines: list[str], s: ir.Node) -> str:
     return type(s).__name__
 
 
-__all__ = ["explain", "DIFF_SYMBOL"]
+__all__ = ["explain"]

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import sys
 
 from .dims import BASE_UNITS, DIMENSIONLESS, Dim, from_json, from_pint_dimensionality, to_json
 
@@ -161,8 +160,17 @@ class UnitDB:
                 self._entries[name] = entry
                 self._new[name] = entry
         if isinstance(entry, dict):
-            raise UnitError(entry.get("error", f"unknown unit '{name}'"))
-        return from_json(entry)
+            raise UnitError(str(entry.get("error", f"unknown unit '{name}'")))
+        try:
+            return from_json(entry)
+        except (TypeError, ValueError, ZeroDivisionError):
+            # a damaged cache entry: ask pint again and overwrite it
+            entry = self._resolve_with_pint(name)
+            self._entries[name] = entry
+            self._new[name] = entry
+            if isinstance(entry, dict):
+                raise UnitError(str(entry.get("error", f"unknown unit '{name}'"))) from None
+            return from_json(entry)
 
     def _pint(self):
         if self._registry is None:
@@ -335,7 +343,3 @@ def parse_unit_text(text: str, scope: UnitScope | None = None) -> Dim:
     if pos != len(tokens):
         raise UnitError(f"cannot read unit '{text}'")
     return d
-
-
-def pint_imported() -> bool:
-    return "pint" in sys.modules

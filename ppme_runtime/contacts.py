@@ -17,8 +17,8 @@ kernel that does not):
 Only touching entries are exported, so a contact that ended is never resurrected.
 
 Orientation: within one set, a pair may be listed as (i, j) before a rebuild and as (j, i)
-after it (a half list keeps owned pairs in id order, but a pair that becomes a periodic or
-rank-boundary pair is listed from both sides). ``swap_sign`` says how the state looks from
+after it (a half list may put it in the other particle's list; a pair that becomes a
+periodic or rank-boundary pair is listed from both sides). ``swap_sign`` says how the state looks from
 the other side: +1 for a symmetric state (a count, a bond length), -1 for an antisymmetric
 one (the DEM tangential displacement: u_t(j, i) = -u_t(i, j)).
 The physics of the state (e.g. the tangent-plane projection) belongs to the program.

@@ -86,7 +86,11 @@ class Operators(dict):
         ps = scene.sets[set_name]
         op = dict.get(self, set_name)
         if op is None:
-            if ps.grid_shape is not None:
+            if ps.grid_shape is not None and self.sim.parallel:
+                from .mpi import grid_stencil
+
+                op = grid_stencil(self.sim, ps)  # this rank's block, with a halo exchange
+            elif ps.grid_shape is not None:
                 op = GridStencil.for_set(ps, scene.domain)
             else:
                 op = DCPSE(scene, set_name, f"_dcpse_{set_name}")
@@ -106,8 +110,13 @@ class SimulationBase:
     buffers: dict = {}
 
     def __init__(self, params: dict | None = None, out_dir=None, seed: int = 0, comm=None):
-        self.comm = comm
+        # under MPI the scene is built and initialised replicated (one-rank semantics, the
+        # same seed everywhere), then split over the ranks: see ppme_runtime/mpi.py
+        parallel = comm is not None and comm.Get_size() > 1
+        self.parallel = parallel
+        self.comm = None if parallel else comm
         self.rank = 0 if comm is None else comm.Get_rank()
+        self.seed_base = seed
         self.scene: Scene | None = None
         self.dt = None
         self.P = self.make_params(dict(params or {}))
@@ -125,12 +134,17 @@ class SimulationBase:
             self.out_dir.mkdir(parents=True, exist_ok=True)
         if hasattr(self, "load_externs"):
             self.load_externs()
-        self.seed(seed + self.rank)
+        self.seed(seed if parallel else seed + self.rank)
         self.scene = self.build_scene()
         self.scene.setup()
         self.buf = Buffers(self, {k: _spec(v) for k, v in self.buffers.items()})
         self.ops = Operators(self)
         self.init()
+        if parallel:
+            from .mpi import go_parallel
+
+            self.comm = comm
+            go_parallel(self, comm)
 
     # ---- pieces generated code calls
     def new_scene(self, domain, sort_by_cell: bool = True) -> Scene:
@@ -155,6 +169,11 @@ class SimulationBase:
                     sc.update_ghosts(name, ("pos",) + tuple(sorted(ps.ghosted)))
 
     def _frame(self, name: str, set_name: str, props) -> None:
+        if self.parallel:
+            from .mpi import write_frame
+
+            write_frame(self, name, set_name, props)  # .vtu per rank + .pvtu, balance report
+            return
         if self.out_dir is None:
             return
         w = self.writers.get(name)
@@ -184,6 +203,11 @@ class SimulationBase:
         """Generated when the first step needs work before step 0 (verlet forces)."""
 
     def check(self) -> None:
+        if self.parallel:
+            from .mpi import check_finite_collective
+
+            check_finite_collective(self)  # a NaN on any rank stops every rank
+            return
         check_finite(list(self.scene.sets.values()), self.step, self.time, names=self.state)
 
     def step_once(self) -> None:

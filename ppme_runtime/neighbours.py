@@ -184,51 +184,19 @@ def _bin(pos, n, lo, inv_cs, nc, cell, start, order):
 
 
 @njit(cache=True)
-def _scan(x0, x1, x2, m0, m1, cpos, cslot, skip, r2, dim, k, index):
-    """Append the slots of cpos[m0:m1] closer than sqrt(r2) (slot ``skip`` excluded).
-    Acceptance is branch-free: about one candidate in four is kept, and a mispredicted
-    branch costs more than the test; when the range surely fits, the slot is written
-    always and kept only if accepted."""
-    cap = index.size
-    if k + (m1 - m0) <= cap:
-        for m in range(m0, m1):
-            d = x0 - cpos[m, 0]
-            d2 = d * d
-            if dim > 1:
-                d = x1 - cpos[m, 1]
-                d2 += d * d
-            if dim > 2:
-                d = x2 - cpos[m, 2]
-                d2 += d * d
-            j = cslot[m]
-            index[k] = j
-            k += np.int64((d2 < r2) & (j != skip))
-    else:
-        for m in range(m0, m1):
-            d = x0 - cpos[m, 0]
-            d2 = d * d
-            if dim > 1:
-                d = x1 - cpos[m, 1]
-                d2 += d * d
-            if dim > 2:
-                d = x2 - cpos[m, 2]
-                d2 += d * d
-            j = cslot[m]
-            if d2 < r2 and j != skip:
-                if k < cap:
-                    index[k] = j
-                k += 1
-    return k
-
-
-@njit(cache=True)
 def _search(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, lo, inv_cs, nc,
             reach, r2, same, half, start, index):
     """Verlet list of the owned source slots against the target's owned slots (cs_l...,
     in cell order) and ghost slots (cs_g...). Half lists: owned targets by a half stencil,
-    i.e. the rest of i's own cell and column after i in cell order, then the columns
-    after i's column; ghosts always by the full stencil."""
+    i.e. the rest of i's own cell column after i in cell order, then the columns after
+    i's column; ghosts always by the full stencil.
+
+    Acceptance is branch-free: about one candidate in four is kept and a mispredicted
+    branch costs more than the test; when a range surely fits, the slot is written always
+    and kept only if accepted. (The scan is written out, not a helper: a call per cell
+    column cost more than the scan itself.)"""
     dim = spos.shape[1]
+    cap = index.size
     k = 0
     for i in range(ns):
         start[i] = k
@@ -240,22 +208,55 @@ def _search(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, lo, in
         c2 = _cell_coord(x2, lo[2], inv_cs[2], nc[2]) if dim > 2 else 0
         z_lo = max(c2 - reach, 0)
         z_hi = min(c2 + reach, nc[2] - 1)
-        skip = i if same else -1
         for a in range(max(c0 - reach, 0), min(c0 + reach + 1, nc[0])):
             for b in range(max(c1 - reach, 0), min(c1 + reach + 1, nc[1])):
                 row = (a * nc[1] + b) * nc[2]
-                # owned targets
-                m0 = cs_l[row + z_lo]
-                m1 = cs_l[row + z_hi + 1]
-                if half:
-                    if a < c0 or (a == c0 and b < c1):
-                        m1 = m0  # an earlier column: the pair is in the other one's list
-                    elif a == c0 and b == c1:
-                        m0 = rank[i] + 1  # own column: only what follows i in cell order
-                k = _scan(x0, x1, x2, m0, m1, cpos_l, cslot_l, skip, r2, dim, k, index)
-                # ghost targets
-                k = _scan(x0, x1, x2, cs_g[row + z_lo], cs_g[row + z_hi + 1], cpos_g,
-                          cslot_g, -1, r2, dim, k, index)
+                for part in range(2):
+                    if part == 0:  # owned targets
+                        cpos = cpos_l
+                        cslot = cslot_l
+                        m0 = cs_l[row + z_lo]
+                        m1 = cs_l[row + z_hi + 1]
+                        skip = i if same else -1
+                        if half:
+                            if a < c0 or (a == c0 and b < c1):
+                                continue  # an earlier column holds the pair
+                            if a == c0 and b == c1:
+                                m0 = rank[i] + 1  # own column: what follows i only
+                    else:  # ghost targets
+                        cpos = cpos_g
+                        cslot = cslot_g
+                        m0 = cs_g[row + z_lo]
+                        m1 = cs_g[row + z_hi + 1]
+                        skip = -1
+                    if k + (m1 - m0) <= cap:
+                        for m in range(m0, m1):
+                            d = x0 - cpos[m, 0]
+                            d2 = d * d
+                            if dim > 1:
+                                d = x1 - cpos[m, 1]
+                                d2 += d * d
+                            if dim > 2:
+                                d = x2 - cpos[m, 2]
+                                d2 += d * d
+                            j = cslot[m]
+                            index[k] = j
+                            k += np.int64((d2 < r2) & (j != skip))
+                    else:
+                        for m in range(m0, m1):
+                            d = x0 - cpos[m, 0]
+                            d2 = d * d
+                            if dim > 1:
+                                d = x1 - cpos[m, 1]
+                                d2 += d * d
+                            if dim > 2:
+                                d = x2 - cpos[m, 2]
+                                d2 += d * d
+                            j = cslot[m]
+                            if d2 < r2 and j != skip:
+                                if k < cap:
+                                    index[k] = j
+                                k += 1
     start[ns] = k
     return k
 

@@ -5,8 +5,9 @@ rebuild cycle that keeps them consistent.
 
 1. export every contact state by particle ids (before any slot changes);
 2. per set: wrap periodic axes, remove particles beyond open sides (counted), and
-   (mobile sets) sort the owned particles by cell for memory locality;
-   [MPI: migrate particles to their new ranks here, with their contact table rows]
+   under MPI migrate particles to their new ranks, with their contact table rows
+   (``exchange.migrate``, ppme_runtime/mpi.py); (mobile sets) sort the owned particles by
+   cell for memory locality;
 3. rebuild the ghosts of every set (``exchange.build``) with margin = largest cutoff + skin;
 4. rebuild every neighbour list from the cell grid and remap the contact states by ids;
 5. remember the positions, so that ``needs_rebuild`` can test the Verlet criterion
@@ -128,10 +129,6 @@ class Scene:
         d = self.domain
         margin = self.margin
         n_all = sum(ps.n_local for ps in self.sets.values())
-        # cell grid over the domain plus the ghost margin (cells of side >= cutoff + skin)
-        grid = None
-        if self.lists:
-            grid = CellGrid(d.lo - margin, d.hi + margin, margin, n_all * 2)
         for ps in self.sets.values():
             ps.n_ghost = 0
             if ps.immobile and ps.grid_shape is not None:
@@ -142,6 +139,19 @@ class Scene:
                 out = d.outside_open(ps.arrays["pos"][:n])
                 if out.any():
                     ps.remove(out)
+        # cell grid over the domain plus the ghost margin (cells of side >= cutoff + skin)
+        lo, hi = d.lo - margin, d.hi + margin
+        migrate = getattr(self.exchange, "migrate", None)
+        if migrate is not None:
+            # MPI (ppme_runtime/mpi.py): particles move to the rank owning their position,
+            # with their contact rows; the cell grid then covers this rank's box + margin
+            tables = migrate(self, tables)
+            n_all = sum(ps.n_local for ps in self.sets.values())
+            lo, hi = self.exchange.region(margin)
+        grid = None
+        if self.lists:
+            grid = CellGrid(lo, hi, margin, n_all * 2)
+        for ps in self.sets.values():
             if self.sort_by_cell and grid is not None and not ps.immobile and ps.grid_shape is None:
                 cell, _, order = grid.bin(ps.arrays["pos"], ps.n_local)
                 ps.permute(order)

@@ -30,6 +30,7 @@ FILE_NAME = re.compile(r"^([A-Z][0-9]{3})_[A-Za-z0-9_-]+\.ppme$")
 # Rules that no program can trigger on purpose, with the reason.
 NO_BAD_EXAMPLE = {
     lint.InternalError.code: "reports a bug in ppme itself, not in the program",
+    "A002": "ppme-opt's error for its own command-line input (--expr, --fpcore), not a program's",
 }
 
 
@@ -43,8 +44,16 @@ def expectations(path: Path) -> set[tuple[int, str]]:
 
 
 def lint_as_harness(path: Path, expected_codes: set[str]):
-    """What ppme-lint reports for the file with the expected codes also selected
-    (so their info findings are shown and an A code runs the accuracy pass)."""
+    """What ppme-lint reports for the file with the expected codes also selected: their
+    info findings are shown, and the pass that reports each runs (an A code runs the
+    accuracy pass, a G code the code generator)."""
+    if any(c.startswith("G") for c in expected_codes):
+        # code-generation findings come from the compile pipeline (ppme compile / run),
+        # which the linter stops before
+        from ppme_analysis import pipeline
+
+        return pipeline.check(path.read_bytes(), str(path), stop_after=pipeline.STOP_COMPILE,
+                              skip=("accuracy",))
     settings = lint.settings_for(str(path), cli=Layer(extend_select=tuple(sorted(expected_codes))))
     return lint.lint_source(path.read_bytes(), str(path), settings)
 

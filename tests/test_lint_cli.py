@@ -67,6 +67,7 @@ class _NoteWord(Rule):
 
 
 class _LossWord(Rule):
+    __module__ = "ppme_analysis.passes.accuracy"  # as if the accuracy pass defined it
     code, name, severity = "A999", "loss-word", WARNING
     template = "loses bits"
     doc = "A999: a test rule of the accuracy family."
@@ -771,3 +772,16 @@ def test_fix_stops_when_fixes_undo_each_other(fake, tree, capsys):
     rc, out, _ = run_lint(capsys, "--fix", "p.ppme")
     assert p.read_text() == "flop\n"
     assert rc == 1 and out.splitlines() == ["p.ppme:1:1: Z001 found 'flop'", "Found 2 findings (1 fixed, 1 remaining)."]
+
+
+def test_selecting_a_later_pass_code_runs_that_pass():
+    """Rules live in their pass's module; selecting one of a pass after lint's last runs it."""
+    rules = {r.code: lint.rule_pass(r) for r in diagnostics.all_rules()}
+    later = {code: stage for code, stage in rules.items()
+             if stage in passes.PIPELINE[passes.PIPELINE.index(pipeline.STOP_LINT) + 1:]}
+    for code, stage in later.items():
+        assert lint.settings_for("x.ppme", LintConfig(), Layer(extend_select=(code,))).extra_passes() == [stage]
+    for code, stage in rules.items():
+        if code not in later:
+            assert lint.settings_for("x.ppme", LintConfig(), Layer(select=(code,))).extra_passes() == []
+    assert lint.settings_for("x.ppme", LintConfig(), Layer(select=(ALL,))).extra_passes() == []

@@ -10,10 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from ppme_analysis import ir
 from ppme_analysis.passes.liveness import LivenessFacts
 from ppme_analysis.pipeline import check
-from ppme_analysis.scene_report import explain
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -460,6 +458,9 @@ def test_two_sets_in_one_list_ghost_both():
 
 
 def test_explain_scene_report():
+    # imported here, not at collection: test_lint_cli checks the CLI without this module
+    from ppme_analysis.scene_report import explain
+
     text = explain(check(scene("dem_avalanche"), path="dem.ppme"))
     assert "grains  allocated pos, v, ω, F, T" in text
     assert "ghosted   pos (q.pos at 42:31), v (q.v at 47:33), ω (q.ω at 49:46)" in text
@@ -541,3 +542,29 @@ def test_params_used_only_in_declarations_are_used():
     ctx = lint(src)
     assert found(ctx) == []
     assert ctx.facts["liveness"].params_used == ("L", "h", "n0", "rc", "U0", "dt")
+
+
+# --------------------------------------------------------------------------- a second method
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_PROPS = ("a", "b", "c", "d")
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(("p", "q")), st.sampled_from(_PROPS)), max_size=6))
+def test_ghosts_and_unused_properties_match_the_reads(reads):
+    terms = " + ".join(f"{v}.{x}" for v, x in reads) or "0 [1/s]"
+    props = "s: scalar [1/s] = 0\n" + "".join(f"{x}: scalar [1/s] = 1 [1/s]\n" for x in _PROPS)
+    src = grains(FORCE + f"p.s += 0.5 ({terms})\n", props=props,
+                 out="spin = sum(p.s for p in grains)")
+    ctx = lint(src)
+    g = ctx.facts["liveness"].sets["grains"]
+    # by hand: q.x ghosts x; pos is ghosted for the neighbour search; p.x ghosts nothing
+    assert set(g.ghosted) == {"pos"} | {x for v, x in reads if v == "q"}
+    read = {x for _, x in reads}
+    assert set(g.allocated) == {"pos", "v", "F", "s"} | read
+    assert set(g.dropped) == set(_PROPS) - read
+    expected = sorted((line_of(src, f"{x}: scalar"), "L001") for x in set(_PROPS) - read)
+    assert found(ctx) == expected

@@ -480,3 +480,63 @@ def test_an_unresolved_name_is_never_hoisted():
     ctx = lint(src)
     assert ctx.facts["operators"].hoisted == [] and found(ctx) == []
     assert "N001" in {d.code for d in ctx.diagnostics}
+
+
+# --------------------------------------------------------------------------- a second method
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_N_X = 3
+_STMT = st.one_of(
+    st.tuples(st.just("sqrt"), st.integers(0, _N_X - 1)),  # let a = sqrt(xJ)
+    st.tuples(st.just("write"), st.integers(0, _N_X - 1)),  # xJ = xJ + 1
+    st.tuples(st.just("if"), st.integers(0, _N_X - 1)),  # if r > R: let a = sqrt(xJ)
+)
+
+
+def _straight_line_redundancy(stmts):
+    """Brute force: which statements repeat sqrt(xJ) with no write to xJ since an earlier
+    application on every path (applications inside an `if` count only inside it)."""
+    available = set()
+    redundant = []
+    for k, (kind, j) in enumerate(stmts):
+        if kind == "write":
+            available.discard(j)
+        elif kind == "sqrt":
+            if j in available:
+                redundant.append(k)
+            available.add(j)
+        elif kind == "if" and j in available:
+            redundant.append(k)
+    return redundant
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(_STMT, min_size=1, max_size=10))
+def test_redundant_calls_match_a_brute_force_reference(stmts):
+    lines = [f"let x{j} = r / R" for j in range(_N_X)]
+    first = len(lines)
+    used = []
+    for k, (kind, j) in enumerate(stmts):
+        if kind == "sqrt":
+            lines.append(f"let a{k} = sqrt(x{j})")
+            used.append(f"a{k}")
+        elif kind == "write":
+            lines.append(f"x{j} = x{j} + 1")
+        else:
+            lines.append(f"if r > R:\n    p.s += sqrt(x{j}) / dt")
+    total = " + ".join(used + [f"x{j}" for j in range(_N_X)])
+    lines.append(f"p.F += kn ({total}) rij")
+    src = dem("\n".join(lines) + "\n")
+    ctx = lint(src)
+    # the inner loop's body starts after `let δ`; each generated statement is one line
+    # except `if` (two lines), so count lines to find each statement's first line
+    body_start = line_of(src, "let δ = 2 R - r") + 1
+    starts, ln = [], body_start + first
+    for kind, _ in stmts:
+        starts.append(ln)
+        ln += 2 if kind == "if" else 1
+    expected = [starts[k] + (1 if stmts[k][0] == "if" else 0) for k in _straight_line_redundancy(stmts)]
+    assert [line for line, code in found(ctx) if code == "O002"] == expected
+    assert [d for d in ctx.diagnostics if d.severity == "error"] == []

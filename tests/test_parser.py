@@ -4,6 +4,7 @@ hostile input (every test states the IR or diagnostic it expects, built by hand)
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from fractions import Fraction
@@ -502,9 +503,10 @@ def test_messages_are_readable():
     assert "'$'" in m and "U+0024" in m
 
 
-def test_non_fatal_form_errors_keep_the_item():
-    ctx = check("param a = diff(U, w)\nparam b = 1e999\n", stop_after="parse")
-    assert [d.name for d in ctx.program.decls] == ["a", "b"]
+def test_form_errors_drop_only_their_item():
+    ctx = check("param a = diff(U, w)\nparam b = 1e999\nparam c = 1\n", stop_after="parse")
+    assert [d.code for d in ctx.diagnostics] == ["P012", "P013"]
+    assert [d.name for d in ctx.program.decls] == ["c"]
 
 
 # --------------------------------------------------------------------------- hostile input
@@ -589,17 +591,33 @@ def test_random_bytes_never_raise():
         _assert_clean_diagnostics(ctx, decode_source(data)[0])
 
 
+def _pieces(src: str) -> list[str]:
+    """The top-level items of a program: each starts at a line beginning in column 1."""
+    lines = src.split("\n")
+    starts = [i for i, ln in enumerate(lines) if ln and ln[0] not in " \t#"]
+    return ["\n".join(lines[a:b]) for a, b in zip(starts, starts[1:] + [len(lines)])]
+
+
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
 def test_every_prefix_of_each_example(path):
-    """A program cut at any character gives diagnostics (or parses), never an exception."""
+    """A program cut at any character gives diagnostics (or parses), never an exception.
+
+    A cut inside item k is items 1..k-1 (whole) followed by a prefix of item k, and the
+    parser keeps the finished items and re-parses from item k on its own. So the file is
+    cut at every line end, and every item at every character; for the smallest example
+    the whole file is also cut at every character. (Cutting each larger file at every
+    character costs minutes, quadratic in its length.)"""
     src = path.read_text(encoding="utf-8")
+    cuts = [src[:k] for k in range(len(src) + 1)] if len(src) < 1500 else []
+    cuts += [src[: m.end()] for m in re.finditer("\n", src)]
+    for piece in _pieces(src):
+        cuts += [piece[:k] for k in range(len(piece) + 1)]
     failures = 0
-    for cut in range(len(src) + 1):
-        text = src[:cut]
+    for text in cuts:
         ctx = check(text, stop_after="parse")
         _assert_clean_diagnostics(ctx, text)
         failures += bool(ctx.diagnostics)
-    assert failures > len(src) // 10  # most cuts are errors, some land between items
+    assert failures > len(cuts) // 2  # most cuts are errors, some land between items
 
 
 def test_parse_expr_reports_errors():

@@ -7,7 +7,8 @@ from ppme_runtime import Domain, ParticleSet, PropSpec, Scene, brute_force_pairs
 
 
 def expected_entries(scene, s, t, r, half):
-    """The entries a list must hold, from brute force (ids)."""
+    """The entries a list must hold, from brute force (ids). For a half list an owned pair
+    is given as a frozenset: either orientation, exactly once."""
     ps, pt = scene[s], scene[t]
     P, Q = ps.local("pos"), pt.local("pos")
     ids, idt = ps.local("id"), pt.local("id")
@@ -17,8 +18,8 @@ def expected_entries(scene, s, t, r, half):
         a, b = int(ids[i]), int(idt[j])
         if half and s == t:
             direct = np.linalg.norm(P[i] - Q[j]) < r
-            if direct:  # owned-owned: once, oriented by ids
-                out.add((min(a, b), max(a, b)))
+            if direct:  # owned-owned: once, in either particle's list
+                out.add(frozenset((a, b)))
             else:  # through a periodic image: each side keeps its own
                 out.add((a, b))
         else:
@@ -26,11 +27,19 @@ def expected_entries(scene, s, t, r, half):
     return out
 
 
-def listed_entries(scene, nl, s, t):
+def listed_entries(scene, nl, s, t, expected=None):
+    """The entries of a block; owned pairs of a half list as frozensets (compared with
+    ``expected``: a pair listed in both orientations would be counted twice, and fail)."""
     idi, idj = nl.pairs(scene.sets, s, t)
     got = list(zip(idi.tolist(), idj.tolist()))
     assert len(got) == len(set(got)), "an entry is listed twice"
-    return set(got)
+    if expected is None or not any(isinstance(e, frozenset) for e in expected):
+        return set(got)
+    out = []
+    for a, b in got:
+        out.append(frozenset((a, b)) if frozenset((a, b)) in expected else (a, b))
+    assert len(out) == len(set(out)), "an owned pair of a half list is listed twice"
+    return set(out)
 
 
 def make_scene(boundaries, half, dim=3, n_a=400, n_b=150, seed=3):
@@ -52,13 +61,15 @@ def test_lists_match_brute_force_3d(boundaries, half):
     scene, nl = make_scene(boundaries, half)
     assert set(nl.blocks) == {("a", "a"), ("a", "b")}  # immobile b is a target only
     for s, t in nl.blocks:
-        assert listed_entries(scene, nl, s, t) == expected_entries(scene, s, t, nl.range, half)
+        expected = expected_entries(scene, s, t, nl.range, half)
+        assert listed_entries(scene, nl, s, t, expected) == expected
 
 
 def test_lists_match_brute_force_2d_periodic():
     scene, nl = make_scene("periodic", half=True, dim=2, n_a=300, n_b=80)
     for s, t in nl.blocks:
-        assert listed_entries(scene, nl, s, t) == expected_entries(scene, s, t, nl.range, True)
+        expected = expected_entries(scene, s, t, nl.range, True)
+        assert listed_entries(scene, nl, s, t, expected) == expected
 
 
 def test_no_pair_is_missed_until_half_skin_displacement():
@@ -104,3 +115,20 @@ def test_too_small_periodic_box_is_refused():
     scene.neighbour_list("nb", ["a"], 0.45, 0.1)
     with pytest.raises(ValueError, match="shorter than twice"):
         scene.setup()
+
+
+def test_single_precision_positions():
+    rng = np.random.default_rng(9)
+    scene = Scene(Domain([0, 0, 0], [4, 4, 4], "periodic"))
+    a = scene.add_set(ParticleSet("a", 3, {}, rng.uniform(0, 4, (300, 3)), pos_dtype="float32"))
+    nl = scene.neighbour_list("nb", ["a"], 0.6, 0.1, half=True)
+    scene.setup()
+    assert a["pos"].dtype == np.float32
+    expected = expected_entries(scene, "a", "a", nl.range, True)
+    listed = listed_entries(scene, nl, "a", "a", expected)
+    # float32 rounding may move a pair across the range by ~1e-7: allow only such pairs
+    P = a.local("pos").astype(np.float64)
+    for pair in listed ^ expected:
+        i, j = (int(np.flatnonzero(a.local("id") == x)[0]) for x in tuple(pair)[:2])
+        d = scene.domain.minimum_image(P[i] - P[j])
+        assert abs(np.linalg.norm(d) - nl.range) < 1e-5

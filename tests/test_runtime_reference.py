@@ -214,3 +214,30 @@ def test_dem_grain_settling_on_a_wall_never_gains_energy():
     assert es.max() <= e0 * (1 + 1e-3)
     assert es[-1] < e0
     assert np.all(np.diff(es[::200]) <= 1e-3 * e0)
+
+
+def test_gray_scott_stability_limit_and_nonfinite_stop():
+    """rk4's diffusion limit at Pearson's spacing h = 2.5/256 is 2.785/2 · h²/(4 Du) ≈ 1.66 s:
+    0.9x stays bounded over 2,000 steps, 1.5x diverges and the check names where."""
+    from ppme_runtime import NonFiniteError, check_finite
+
+    h = 2.5 / 256
+    p0 = gray_scott.Params()
+    limit = 2.785 / 2 * h * h / (4 * p0.Du)
+    assert abs(limit - 1.66) < 0.01
+
+    def run(factor):
+        scene = gray_scott.make_scene(n=32, length=32 * h, seed=1)
+        scene["c"].local("V")[:] += 0.01 * np.random.default_rng(0).random(32 * 32)
+        sim = gray_scott.GrayScott(scene, gray_scott.Params(dt=factor * limit))
+        for step in range(1, 2001):
+            sim.step()
+            if step % 20 == 0:
+                check_finite([scene["c"]], step, sim.time)
+        return scene["c"]
+
+    c = run(0.9)
+    assert np.abs(c.local("U")).max() < 2 and np.abs(c.local("V")).max() < 2
+    with pytest.raises(NonFiniteError) as e:
+        run(1.5)
+    assert e.value.set_name == "c" and e.value.prop in ("U", "V") and e.value.step < 2000

@@ -183,6 +183,16 @@ def test_cache_is_keyed_by_pint_version(tmp_path):
         db.lookup("zorkmid")  # another pint's answers are not used
 
 
+def test_damaged_cache_is_not_fatal(tmp_path):
+    path = tmp_path / "units.json"
+    path.write_text(json.dumps({"format": unitdb.CACHE_FORMAT, "pint": unitdb.pint_version(),
+                                "units": {"N": ["x", None], "J": 7}}))
+    db = unitdb.UnitDB(path=str(path))
+    assert db.lookup("N") is NEWTON and db.lookup("J") is JOULE
+    path.write_text("{not json")
+    assert unitdb.UnitDB(path=str(path)).lookup("Pa") is PASCAL
+
+
 def test_cache_is_written_and_merged(tmp_path):
     path = tmp_path / "sub" / "units.json"
     a = unitdb.UnitDB(path=str(path))
@@ -439,11 +449,21 @@ def test_user_units():
 def test_si_factors_of_declared_units():
     src = loop("let x = p.pos.x", "p.E = k x x", decls="param L: [mm] = 60\nparam w: vector [km/h] = vec(36, 0, 0)\n")
     ctx = lint(src)
-    nums = {n.value: n for n in ctx.program.walk() if isinstance(n, ir.Num)}
-    assert nums[60].value * nums[60].ann["si_factor"] == pytest.approx(0.06)
-    assert nums[36].value * nums[36].ann["si_factor"] == pytest.approx(10.0)
-    assert ctx.facts["units"]["si_factors"]["params"]["L"] == pytest.approx(1e-3)
-    assert ctx.facts["units"]["params"]["L"] is LENGTH
+    u = ctx.facts["units"]
+    assert u["si_factors"]["params"]["L"] == pytest.approx(1e-3)
+    assert u["si_factors"]["params"]["w"] == pytest.approx(1 / 3.6)
+    assert u["params"]["L"] is LENGTH and u["params"]["w"] is LENGTH / TIME
+    params = {p.name: p for p in ctx.program.of(ir.Param)}
+    assert params["L"].type.unit.ann["si_factor"] == pytest.approx(1e-3)
+    # the bare literal is in the declared unit; it carries no factor of its own
+    assert "si_factor" not in params["L"].value.ann
+    assert params["L"].value.ann["dim"] is LENGTH
+    # what the scene makes of it: 60 mm = 0.06 m, 36 km/h = 10 m/s
+    from ppme_analysis import scene
+
+    sc = scene.evaluate(ctx)
+    assert sc.params["L"] == pytest.approx(0.06)
+    assert sc.params["w"][0] == pytest.approx(10.0)
 
 
 def test_u013_undetermined_and_u014_inferred():
@@ -560,3 +580,34 @@ def test_units_without_the_resolve_pass():
     assert [d.code for d in b.diagnostics] == []
     assert a.facts["units"]["locals"] == b.facts["units"]["locals"]
     assert a.facts["units"]["params"] == b.facts["units"]["params"]
+
+
+def test_systems_with_several_unknowns_per_equation():
+    # no equation has a single unknown: p.v = a b and p.F = a / b give a² = [kg m²/s³]
+    src = loop("p.v = a b", "p.F = a / b", decls="param a = 1\nparam b = 1\n")
+    ctx = lint(src)
+    u = ctx.facts["units"]["params"]
+    assert u["a"] is Dim({"kg": Fraction(1, 2), "m": 1, "s": Fraction(-3, 2)})
+    assert u["b"] is Dim({"kg": Fraction(-1, 2), "s": Fraction(1, 2)})
+    assert u["a"] * u["b"] is LENGTH / TIME and u["a"] / u["b"] is NEWTON
+    assert [d.code for d in ctx.diagnostics if d.code.startswith("U")] == ["U014", "U014"]
+    # one equation, two unknowns: underdetermined, so both are reported
+    src = loop("p.v = a b", decls="param a = 1\nparam b = 1\n")
+    assert codes(src) == [("U013", line(src, "param a")), ("U013", line(src, "param b"))]
+
+
+def test_unannotated_contact_is_inferred_from_its_updates():
+    decls = "contact ut: vector = 0 on nb\n"
+    src = scene("foreach p in c:", "    foreach q in neighbours(p, nb):", "        ut += (p.v - q.v) dt",
+                "        p.F -= k ut", decls=decls)
+    diags = units_diags(src, info=True)
+    assert [(d.code, d.span.line) for d in diags] == [("U014", line(src, "contact ut"))]
+    assert "[m]" in diags[0].message
+    fixed = apply_edits(textwrap.dedent(src), diags[0].fixes[0].edits)
+    assert "contact ut: vector [m] = 0 on nb" in fixed
+
+
+def test_unknown_unit_in_an_extern_signature_is_reported_once():
+    decls = 'extern f(x: scalar [furlongs_]) -> scalar [m] from "mylib"\n'
+    src = loop("p.E = k f(R) R", decls=decls)
+    assert codes(src) == [("U012", line(src, "extern f"))]

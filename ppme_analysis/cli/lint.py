@@ -80,7 +80,41 @@ class Settings:
 
     @property
     def runs_accuracy(self) -> bool:
-        return self.selection.explicitly_selects_family("A")
+        return "accuracy" in self.extra_passes()
+
+    def extra_passes(self) -> list[str]:
+        """The passes after lint's last (``STOP_LINT``) that must run because a code they
+        report is selected explicitly (``--extend-select A`` runs the accuracy pass,
+        ``G001`` the code generator), in pipeline order."""
+        selectors = self.selection.explicit_selectors()
+        if not selectors:
+            return []
+        from .. import diagnostics, passes, pipeline
+
+        order = passes.PIPELINE
+        first_extra = order.index(pipeline.STOP_LINT) + 1 if pipeline.STOP_LINT in order else len(order)
+        later = set(order[first_extra:])
+        if not any(s[0] not in LINT_FAMILIES for s in selectors):
+            return []  # the common case: only families of lint's own passes
+        diagnostics.all_rules()  # the later passes' rules, to know which pass reports what
+        needed = set()
+        for code, rule in list(diagnostics.RULES.items()):
+            stage = rule_pass(rule)
+            if stage in later and any(code.startswith(s) for s in selectors):
+                needed.add(stage)
+        return [name for name in order if name in needed]
+
+
+# The families that the passes up to STOP_LINT report: selecting them never runs more.
+LINT_FAMILIES = frozenset("PNTUOSL")
+
+
+def rule_pass(rule) -> str | None:
+    """The pass that reports a rule: rules are defined in their pass's module."""
+    parts = rule.__module__.split(".")
+    if len(parts) >= 3 and parts[0] == "ppme_analysis" and parts[1] == "passes":
+        return parts[2]
+    return None
 
 
 def settings_for(
@@ -155,12 +189,12 @@ def _failing_pass(exc: BaseException) -> str | None:
     return found
 
 
-def check_safely(data, path: str, config: dict, stop_after: str):
+def check_safely(data, path: str, config: dict, stop_after: str, skip: tuple[str, ...] = ()):
     """``pipeline.check`` that never raises: a pass that fails is reported as P900 and
     skipped, and the pipeline is run again without it, so the other passes still report."""
     from .. import pipeline
 
-    skip: tuple[str, ...] = ()
+    skip = tuple(skip)
     internal: list[Diagnostic] = []
     ctx = None
     for _ in range(16):
@@ -187,8 +221,20 @@ def check_safely(data, path: str, config: dict, stop_after: str):
     return None, text, internal
 
 
-def lint_source(data: bytes | str, path: str = "-", settings: Settings | None = None) -> LintResult:
-    """The findings ``ppme-lint`` reports for one file's contents (selected, not noqa'd)."""
+def _pipeline_index(name: str) -> int:
+    from .. import passes
+
+    return passes.PIPELINE.index(name) if name in passes.PIPELINE else len(passes.PIPELINE)
+
+
+def lint_source(
+    data: bytes | str, path: str = "-", settings: Settings | None = None, stop_after: str | None = None
+) -> LintResult:
+    """The findings ``ppme-lint`` reports for one file's contents (selected, not noqa'd).
+
+    A pass after lint's usual last one runs when one of its codes is selected explicitly
+    (an A code: the accuracy pass; a G code: the code generator); ``stop_after`` runs that
+    pass too, without selecting anything."""
     from .. import noqa, pipeline
 
     if settings is None:
@@ -198,8 +244,20 @@ def lint_source(data: bytes | str, path: str = "-", settings: Settings | None = 
     else:
         head = data
     settings = with_file_directives(settings, head, path)
-    stop = pipeline.STOP_ALL if settings.runs_accuracy else pipeline.STOP_LINT
-    ctx, text, found = check_safely(data, path, dict(settings.config.tool), stop)
+    stop, skip = pipeline.STOP_LINT, ()
+    extra = settings.extra_passes()
+    if stop_after is not None:
+        extra = sorted(set(extra) | {stop_after}, key=_pipeline_index)
+    if extra:
+        # Run up to the furthest pass needed, skipping the later passes nobody asked for
+        # (the code generator does not need the accuracy pass's sampling).
+        from .. import passes
+
+        stop = extra[-1]
+        order = passes.PIPELINE
+        start = order.index(pipeline.STOP_LINT) + 1
+        skip = tuple(n for n in order[start: order.index(stop) + 1] if n not in extra)
+    ctx, text, found = check_safely(data, path, dict(settings.config.tool), stop, skip)
     selected = [d for d in found if settings.selection.enabled(d.code, d.severity)]
     kept, silenced = noqa.split(selected, text)
     kept.sort(key=Diagnostic.sort_key)
@@ -301,7 +359,8 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
         prog=prog,
         description="Check ppme particle programs: names, types, units, redundant operators, "
         "stability, liveness (and floating-point accuracy when an A code is selected).",
-        epilog="Exit status: 0 no findings, 1 findings, 2 usage or configuration error. "
+        epilog="Exit status: 0 no findings, 1 errors or warnings (info findings never fail a run), "
+        "2 usage or configuration error or a missing path. "
         "Settings come from [tool.ppme.lint] in the nearest pyproject.toml and from a file's own "
         "comment lines '# ppme-lint: extend-select|select|ignore = CODES'; '# noqa: CODE' "
         "silences one line.",
@@ -466,6 +525,9 @@ def run(argv=None, prog: str = PROG) -> int:
         for p in missing:
             print(f"{prog}: error: path does not exist: {p}", file=sys.stderr)
         return 2
+
+    if not files and not args.quiet:
+        print(f"{prog}: warning: no .ppme files found in {' '.join(paths)}", file=sys.stderr)
 
     from ..output import FileReport
 

@@ -417,6 +417,8 @@ class ExprEmitter:
     # ---- statements
     def stmts(self, body) -> None:
         for s in body:
+            if s.ann.get("dead"):
+                continue  # liveness: its value reaches nothing the scene observes
             self.gen.comment(self.lines, s)
             m = getattr(self, "_s_" + type(s).__name__, None)
             if m is None:

@@ -31,6 +31,8 @@ name errors gives the name error, not a cascade here.
 
 from __future__ import annotations
 
+import gc
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from .. import ir
@@ -166,6 +168,20 @@ class SceneModel:
             if s:
                 out |= s
         return frozenset(out)
+
+
+@contextmanager
+def no_gc():
+    """Pause the cyclic garbage collector: the passes allocate many small acyclic objects
+    (freed by reference counting anyway) over a large IR, and each collection would walk
+    the whole IR again; this roughly halves their time on large programs."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def scene_model(ctx: Context) -> SceneModel | None:
@@ -678,7 +694,8 @@ class LivenessPass(Pass):
     provides = "facts['liveness']: allocated / ghosted / dropped per set; L001-L008"
 
     def apply(self, ctx: Context) -> None:
-        model = scene_model(ctx)
+        with no_gc():
+            model = scene_model(ctx)
         if model is None:
             return
         # With a syntax or name error some uses are missing from the IR (a misspelt `kk`
@@ -686,7 +703,8 @@ class LivenessPass(Pass):
         # from the one mistake, so they are held back until it is fixed.
         quiet = any(d.severity == ERROR and d.code[:1] in ("P", "N") for d in ctx.diagnostics)
         try:
-            _Liveness(ctx, model, report=(lambda diag: None) if quiet else ctx.report).run()
+            with no_gc():
+                _Liveness(ctx, model, report=(lambda diag: None) if quiet else ctx.report).run()
         except RecursionError:  # absurdly deep statement nesting: nothing to add
             ctx.facts.setdefault("liveness", LivenessFacts())
 

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from .. import ir
 from ..diagnostics import INFO, WARNING, Rule
 from . import Context, Pass
-from .liveness import SceneModel, expr_children, expr_walk, scene_model
+from .liveness import SceneModel, expr_children, expr_walk, no_gc, scene_model
 
 EXPENSIVE = frozenset(
     "sqrt cbrt exp expm1 log log1p log2 log10 pow hypot sin cos tan asin acos atan atan2 "
@@ -294,12 +294,14 @@ class OperatorsPass(Pass):
     provides = "facts['operators']: derived fields, redundant applications, hoisted invariants"
 
     def apply(self, ctx: Context) -> None:
-        model = scene_model(ctx)
+        with no_gc():
+            model = scene_model(ctx)
         if model is None:
             return
         walker = _Operators(ctx, model)
         try:
-            walker.run()
+            with no_gc():
+                walker.run()
         except RecursionError:  # absurdly deep statement nesting: report what we have
             pass
         ctx.facts["operators"] = walker.facts

@@ -1,11 +1,14 @@
 """Pass ``units``: physical dimensions (the U family of diagnostics).
 
 Every expression gets ``ann["dim"]`` (a ``ppme_analysis.dims.Dim``, SI, scale 1; absent
-where it cannot be known: an undefined name, an undetermined param). Every number literal
-gets ``ann["si_factor"]``: its value times the factor is its SI value (``30 [deg]`` → π/180,
-a bare ``0.06`` that initialises ``param R: [mm]`` → 0.001; domain and region bounds are the
-exception, their ``Domain.unit``/``Region.unit`` carries the factor). Every resolved
-``ir.Unit`` gets ``ann["si_factor"]`` and ``ann["dim"]`` too. ``ctx.facts["units"]`` holds
+where it cannot be known: an undefined name, an undetermined param, and on names that are
+not quantities: loop variables, set names). Every number literal with a unit gets
+``ann["si_factor"]``: its value times the factor is its SI value (``30 [deg]`` → π/180).
+Every resolved ``ir.Unit`` gets ``ann["si_factor"]`` and ``ann["dim"]`` too; a bare literal
+that is a whole initial value (``param R: [mm] = 60``) is in the declared unit, whose
+``TypeSpec.unit.ann["si_factor"]`` (and ``facts["units"]["si_factors"]``) gives the scale
+(the literal itself has no si_factor, so no consumer scales it twice); domain and region
+bounds likewise use ``Domain.unit``/``Region.unit``. ``ctx.facts["units"]`` holds
 the SI dims of every param, property, contact and local (see ``_facts``).
 
 ``ctx.facts["units"]`` is a dict: ``params`` {name: Dim}, ``properties`` {set: {prop: Dim}}
@@ -30,8 +33,9 @@ Every unannotated param, property and contact is an unknown; a local is the unit
 value. An expression's unit is then a product of a known dimension and powers of unknowns,
 and every place where two units must agree is an equation between exponent vectors. The
 equations are solved by propagation to a fixpoint (an equation with one unknown left
-determines it; ``sqrt`` halves exponents, ``x^(1/3)`` thirds them, exactly, in Fractions);
-then every check is evaluated with the solution, so a mismatch always shows two known
+determines it; ``sqrt`` halves exponents, ``x^(1/3)`` thirds them, exactly, in Fractions),
+then by Gaussian elimination for what is left (several unknowns per equation); then every
+check is evaluated with the solution, so a mismatch always shows two known
 units. Inference and checks run on interned exponent vectors; pint is only asked for unit
 names, through a cache (``ppme_analysis.unitdb``), so a warm lint never imports it.
 """
@@ -46,7 +50,7 @@ from fractions import Fraction
 from .. import builtins as B
 from .. import ir
 from ..diagnostics import ERROR, INFO, WARNING, Fix, Rule, TextEdit
-from ..dims import DIMENSIONLESS, LENGTH, TIME, Dim
+from ..dims import DIMENSIONLESS, TIME, Dim
 from ..unitdb import UnitScope, default_db
 from . import Context, Pass
 
@@ -259,9 +263,19 @@ class UnitUndetermined(Rule):
     doc = """An unannotated param, property or contact variable whose unit nothing in the
 program determines.
 
-Bad: `param c = 3` used only as `let y = c x + c x`.
+Bad (the param is only written to an output, which accepts any unit):
+```
+param amplitude = 0.01
+...
+        output "noise":
+            level = amplitude
+```
+`cannot determine the unit of param amplitude; annotate it`
 
-Fixed: `param c: [1] = 3`.
+Fixed: `param amplitude: [1] = 0.01`.
+
+Unannotated integer quantities are dimensionless unless the program says otherwise, and
+params nothing uses are left to the liveness pass (L002).
 """
 
 
@@ -393,10 +407,6 @@ def t_pow(a, n: Fraction):
     return _make(a.dim**n, {v: c * n for v, c in a.vars})
 
 
-def _known(t) -> bool:
-    return t.__class__ is Dim
-
-
 class Var:
     """An unknown unit: an unannotated param, property, contact, a domain's length, or a
     local initialised with 0."""
@@ -470,8 +480,6 @@ _SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
 
 
 def _num_text(v) -> str:
-    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
-        return repr(v)
     return repr(v)
 
 
@@ -550,6 +558,16 @@ def _bare_literal(e) -> bool:
     if isinstance(e, ir.Call) and e.func == "vec" and e.args:
         return all(_bare_literal(a) for a in e.args)
     return False
+
+
+def _same_dim(nodes, tget) -> bool:
+    first = None
+    for n in nodes:
+        t = tget(id(n), ERR)
+        if t.__class__ is not Dim or (first is not None and t is not first):
+            return False
+        first = t
+    return True
 
 
 def _is_sum(e) -> bool:
@@ -643,7 +661,6 @@ class _Inference:
         self.outputs: dict[str, dict[str, object]] = {}
         self.sets: dict[str, ir.ParticleSet] = {}
         self.time: Dim = TIME
-        self.sym_of_var: dict[int, Var] = {}
         # statement context
         self.local_scopes: list[dict[str, object]] = [{}]
         self.particle_vars: list[dict[str, tuple[str, ...]]] = [{}]
@@ -882,16 +899,11 @@ class _Inference:
     def _initial(self, value: ir.Expr, target, label: str, ts: ir.TypeSpec | None) -> None:
         """The initial value of a declaration: a bare literal is in the declared unit."""
         if _bare_literal(value):
-            factor = 1.0
             if ts is not None and ts.unit is not None:
-                u = self._unit(ts.unit)
-                if u is not None:
-                    factor = u.scale
+                self._unit(ts.unit)  # its si_factor: the scale of the literal
             self._eval(value)
             for n in value.walk():  # the literal, its signs, its vec(): the declared unit
                 self._set_term(n, target)
-                if isinstance(n, ir.Num):
-                    n.ann["si_factor"] = factor
             return
         self._expect(value, target, label, "U002")
 
@@ -926,9 +938,8 @@ class _Inference:
                 u = self._unit(lay.region.unit)
                 region_len = u.base if u is not None else ERR
                 if u is not None:
-                    self.checks.append(Check("U009", lay.region, u.base, length,
-                                             args={"what": "the unit of the box region", "atext": str(lay.region.unit and _unit_text(lay.region.unit))},
-                                             hint=False))
+                    args = {"what": "the unit of the box region", "atext": _unit_text(lay.region.unit)}
+                    self.checks.append(Check("U009", lay.region, u.base, length, args=args, hint=False))
             for iv in lay.region.axes:
                 for bound in (iv.lo, iv.hi):
                     self._bound(bound, region_len, "a bound of the box region")
@@ -1004,7 +1015,9 @@ class _Inference:
                 t = self._eval(c.value)
                 cols[c.name] = (t, c)
         elif isinstance(s, ir.Print):
-            pass  # the properties printed have declared or inferred units (U013 otherwise)
+            # the properties printed need a unit: an undetermined one is reported (U013)
+            for prop in s.props:
+                self._mark_used(self.props.get((s.set, prop), ERR))
 
     def _neighbour_sets(self, s: ir.Foreach) -> tuple[str, ...]:
         nl = None
@@ -1058,6 +1071,7 @@ class _Inference:
             target = self.props.get((sym.owner, s.target), ERR)
         elif self.integrating is not None:
             target = self.props.get((self.integrating, s.target), ERR)
+        self._mark_used(target)
         want = t_mul(target, self.time, -1)
         self._expect(s.rhs, want, f"∂{s.target}/∂t", "U003")
 
@@ -1166,21 +1180,28 @@ class _Inference:
                 pending.append(node)
             if exp is not None and not in_sum:
                 direct.append((node, exp))
+        # Checks whose sides are already the same Dim can neither fail nor determine an
+        # unknown: most of them, so they are not even recorded.
         checks = self.checks
         for node, exp in sums:
             leaves = _sum_leaves(node)
             if exp is not None:
+                want = exp.term
                 for leaf in leaves:
-                    checks.append(Check(exp.code, leaf, terms.get(id(leaf), ERR), exp.term,
-                                        b_label=exp.label, args=exp.args))
-            else:
+                    t = tget(id(leaf), ERR)
+                    if t is not want or t.__class__ is not Dim:
+                        checks.append(Check(exp.code, leaf, t, want, b_label=exp.label, args=exp.args))
+            elif not _same_dim(leaves, tget):
                 checks.append(Check("U001", leaves, None, None))
         for node in ifs:
-            checks.append(Check("U001", [node.then, node.orelse], None, None))
+            pair = [node.then, node.orelse]
+            if not _same_dim(pair, tget):
+                checks.append(Check("U001", pair, None, None))
         for node, exp in direct:
-            checks.append(Check(exp.code, node, terms.get(id(node), ERR), exp.term,
-                                b_label=exp.label, args=exp.args))
-        return terms.get(id(root), ERR)
+            t = tget(id(node), ERR)
+            if t is not exp.term or t.__class__ is not Dim:
+                checks.append(Check(exp.code, node, t, exp.term, b_label=exp.label, args=exp.args))
+        return tget(id(root), ERR)
 
     def _kids(self, n) -> tuple:
         c = n.__class__
@@ -1224,7 +1245,6 @@ class _Inference:
                     return ERR
                 n.ann["si_factor"] = u.scale
                 return u.base
-            n.ann["si_factor"] = 1.0
             return ANY if n.value == 0 else DIMENSIONLESS
         if c is ir.Name:
             return self._name(n)
@@ -1279,9 +1299,11 @@ class _Inference:
         if self.integrating is not None:
             t = self.props.get((self.integrating, name))
             if t is not None:
+                self._mark_used(t)
                 return t
         t = self.contacts.get(name)
         if t is not None:
+            self._mark_used(t)
             return t
         t = self.params.get(name)
         if t is not None:
@@ -1312,9 +1334,13 @@ class _Inference:
             t = self.lets.get(id(node)) if node is not None else None
             return t if t is not None else self._lookup_local(sym.name)
         if kind == "property":
-            return self.props.get((sym.owner, sym.name), ERR)
+            t = self.props.get((sym.owner, sym.name), ERR)
+            self._mark_used(t)
+            return t
         if kind == "contact":
-            return self.contacts.get(sym.name, ERR)
+            t = self.contacts.get(sym.name, ERR)
+            self._mark_used(t)
+            return t
         if kind == "builtin":
             return self._builtin_name(sym.name)
         return ERR
@@ -1326,6 +1352,7 @@ class _Inference:
             if sym is not None and getattr(sym, "owner", None):
                 t = self.props.get((sym.owner, n.attr))
                 if t is not None:
+                    self._mark_used(t)
                     return t
             if self.resolved and sym is None:
                 return ERR
@@ -1335,6 +1362,7 @@ class _Inference:
             for s in sets or ():
                 t = self.props.get((s, n.attr))
                 if t is not None:
+                    self._mark_used(t)
                     return t
             return ERR
         if n.attr in _COMPONENTS:
@@ -1352,7 +1380,8 @@ class _Inference:
         if op == "^":
             return self._power(n, n.left, n.right, a, b)
         if op in ir.COMPARE_OPS:
-            self.checks.append(Check("U001", n.right, b, a, b_node=n.left))
+            if a is not b or a.__class__ is not Dim:
+                self.checks.append(Check("U001", n.right, b, a, b_node=n.left))
             return DIMENSIONLESS
         return DIMENSIONLESS  # and, or
 
@@ -1540,7 +1569,62 @@ class _Inference:
             pending = rest
         self._pending = pending
 
+    def _eliminate(self) -> None:
+        """What propagation leaves: equations with several unknowns each (``a b = [m/s]``,
+        ``a / b = [N]``). Gaussian elimination over the exponents, exactly, determines
+        every unknown the system fixes; the rest stay undetermined."""
+        pending = self._pending
+        if not pending:
+            return
+        rows = []
+        unknowns: dict[int, int] = {}
+        for eq in pending:
+            known = eq.dim
+            coefs: dict[int, Fraction] = {}
+            for v, c in eq.vars:
+                s = self.vars[v].solution
+                if s is None:
+                    coefs[v] = coefs.get(v, 0) + c
+                    unknowns.setdefault(v, len(unknowns))
+                else:
+                    known = known * (s if c == 1 else s**c)
+            if coefs:
+                # Σ c·x_v = -known (per base dimension)
+                rows.append(([coefs.get(v, Fraction(0)) for v in unknowns], [-e for e in known.exps]))
+        if not rows or len(unknowns) > 200:  # far beyond any real scene: stay linear-time
+            return
+        n = len(unknowns)
+        matrix = [list(a) + [Fraction(0)] * (n - len(a)) for a, _ in rows]
+        rhs = [list(b) for _, b in rows]
+        pivots = []
+        r = 0
+        for col in range(n):
+            pivot = next((i for i in range(r, len(matrix)) if matrix[i][col] != 0), None)
+            if pivot is None:
+                continue
+            matrix[r], matrix[pivot] = matrix[pivot], matrix[r]
+            rhs[r], rhs[pivot] = rhs[pivot], rhs[r]
+            p = matrix[r][col]
+            matrix[r] = [x / p for x in matrix[r]]
+            rhs[r] = [x / p for x in rhs[r]]
+            for i in range(len(matrix)):
+                if i != r and matrix[i][col] != 0:
+                    f = matrix[i][col]
+                    matrix[i] = [x - f * y for x, y in zip(matrix[i], matrix[r])]
+                    rhs[i] = [x - f * y for x, y in zip(rhs[i], rhs[r])]
+            pivots.append((r, col))
+            r += 1
+        by_index = {i: v for v, i in unknowns.items()}
+        solved = False
+        for row, col in pivots:
+            if all(matrix[row][j] == 0 for j in range(n) if j != col):
+                self.vars[by_index[col]].solution = Dim(tuple(rhs[row]))
+                solved = True
+        if solved:
+            self._propagate()
+
     def _apply_defaults(self) -> None:
+        self._eliminate()
         again = False
         for v in self.vars:
             if v.solution is None and v.default is not None:
@@ -1548,13 +1632,13 @@ class _Inference:
                 again = True
         if again:
             self._propagate()
+            self._eliminate()
 
     # ------------------------------------------------------------------ results
 
     def _report(self, program: ir.Program) -> None:
         ctx = self.ctx
         subst = self._subst
-        reported_vars: set[int] = set()
         # dims on every evaluated expression
         terms = self.terms
         for node in self.pending_nodes:  # the others got their Dim while evaluated
@@ -1584,8 +1668,8 @@ class _Inference:
             if d is not None:
                 s.ann["dim"] = d
         # unknowns: inferred (info, with a fix) or undetermined (warning)
-        for i, v in enumerate(self.vars):
-            if not v.report or i in reported_vars:
+        for v in self.vars:
+            if not v.report:
                 continue
             what = {"param": "param", "property": "property", "contact": "contact"}.get(v.kind)
             if what is None:
@@ -1598,7 +1682,7 @@ class _Inference:
                 fix = self._annotation_fix(v)
                 ctx.report(UnitInferred(self._name_span(v), kind=what, id=v.name, dim=str(v.solution),
                                         fixes=[fix] if fix else []))
-            elif v.kind != "param" or v.used:
+            elif v.used:  # one never read is the liveness pass's finding
                 ctx.report(UnitUndetermined(self._name_span(v), kind=what, id=v.name))
         for p in program.of(ir.Param):
             d = subst(self.params.get(p.name, ERR))
@@ -1615,7 +1699,7 @@ class _Inference:
         for to, cols in self.outputs.items():
             for cname, (t, col) in cols.items():
                 d = subst(t)
-                if d is None and (t is ANY or t.__class__ is Dim):
+                if d is None and t is ANY:
                     ctx.report(OutputWithoutUnit(col.span, column=cname))
         ctx.facts["units"] = self._facts(program)
 

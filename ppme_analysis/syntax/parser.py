@@ -342,7 +342,9 @@ class _Lower(Transformer):
         return node
 
     def _report(self, diag: Diagnostic) -> None:
-        self.diags.append(diag)
+        # A malformed form stops its item like a syntax error: a half-lowered node would
+        # only cause follow-on findings in the later passes.
+        raise _Abort(diag)
 
     # ----------------------------------------------------------------- start
 
@@ -1037,15 +1039,18 @@ def _parse_locked(text: str):
     # top-level item on its own, so one bad item does not hide errors in the others.
     lines = text.split("\n")
     pieces = _items(lines)
-    # Resume at the piece holding the error that stopped the parse (the last diagnostic;
-    # the others are non-fatal ones found before it); the finished items end before it.
-    stop_line = diags[-1].span.line if diags else 1
-    resume = 0
-    for k, (a, _b) in enumerate(pieces):
-        if a < stop_line:  # piece k starts on line a + 1
-            resume = k
-    resume_line = pieces[resume][0] + 1 if pieces else 1
+    # Resume at the first piece after the items lark finished before the error.
+    done_line = max((d.span.end_line for d in finished), default=0)
+    resume = next((k for k, (a, _b) in enumerate(pieces) if a + 1 > done_line), len(pieces))
+    resume_line = pieces[resume][0] + 1 if resume < len(pieces) else len(lines) + 1
     all_decls = [d for d in finished if d.span.end_line < resume_line]
+    if resume == len(pieces) - 1 and len(all_decls) == len(finished):
+        # the error is in the last item, which the whole parse read from a fresh item
+        # start just as a parse of the item alone would: its diagnostics are final
+        prog = ir.Program(tuple(all_decls), span=_program_span(text))
+        prog.ann["parse_errors"] = sum(1 for d in diags if d.severity == "error")
+        return prog, diags
+    # diags[-1] stopped the parse; the others are non-fatal ones found before it
     all_diags: list[Diagnostic] = [d for d in diags[:-1] if d.span.line < resume_line]
     for k in range(resume, len(pieces)):
         a, b = pieces[k]

@@ -327,8 +327,8 @@ def analyse(ctx, sites, threshold=2.0, budget=None, options=None, measure=False,
             continue
         s = Search(site.tree, None, ranges=ranges, **options)
         r = s.run()
-        if budget is not None or site.dims:
-            r = _within(r, budget, allow_if=not site.dims)
+        # in a program the cheaper of two nearly equal rewrites is the better one
+        r = _within(r, budget, allow_if=not site.dims)
         if r.bits_after > r.bits_before - 1.0:
             continue
         if measure:
@@ -349,7 +349,7 @@ def _within(r, budget, allow_if=True):
         r.best, r.bits_after, r.cost_after = r.original, r.bits_before, r.cost_before
         return r
     top = min(a.bits for a in ok)
-    tol = max(0.05, 0.02 * top)  # as accurate as the best: take the cheapest
+    tol = max(0.25, 0.05 * top)  # as accurate as the best: take the cheapest
     best = min((a for a in ok if a.bits <= top + tol), key=lambda a: (a.cost, a.bits))
     r.best, r.bits_after, r.cost_after, r.max_bits_after = best.expr, best.bits, best.cost, best.max_bits
     return r

@@ -139,7 +139,16 @@ class Search:
         return sorted(self.table, key=lambda e: (self.mean(e), static_cost(e)))
 
     def prune(self, keep_top=12, keep_more=18):
-        ranked = self.ranked()
+        # Candidates with identical per-point errors are almost always the same formula
+        # up to commutation; keep the cheapest of each so the table stays diverse.
+        seen_errs = set()
+        ranked = []
+        for e in sorted(self.table, key=lambda e: (self.mean(e), static_cost(e), size(e))):
+            key = self.table[e].tobytes()
+            if key in seen_errs and e != self.original:
+                continue
+            seen_errs.add(key)
+            ranked.append(e)
         keep = ranked[:keep_top]
         if len(self.table) > keep_top:
             best_pt = np.min(np.stack([self.table[e] for e in keep]), axis=0)
@@ -270,18 +279,31 @@ class Search:
         if forced is not None or not self.table:
             best, alts = orig, [orig]
         else:
-            pool = self.ranked()[:15]
+            ranked = self.ranked()
+            pool = ranked[:12]
+            # plus the training-set Pareto front, so cheap candidates that are nearly as
+            # accurate are not crowded out by a dozen variants of one expensive series
+            cheapest = float("inf")
+            for e in sorted(ranked, key=lambda e: (static_cost(e), self.mean(e))):
+                if self.mean(e) < cheapest - 1e-9:
+                    cheapest = self.mean(e)
+                    if e not in pool:
+                        pool.append(e)
             if branched is not None and branched not in pool:
                 pool.append(branched)
             alts = [self._test_alt(e) for e in pool]
             if all(a.expr != self.original for a in alts):
                 alts.append(orig)
-            # the cheapest of the candidates as accurate as the best (a tie on the test
-            # points is noise; the cheaper formula is the better answer)
-            top = min(a.bits for a in alts)
+            # Choose on the training points (the test points only report): the cheapest
+            # candidate as accurate as the best there (a near tie is noise; the cheaper
+            # formula is the better answer).
+            train = {a.expr: self.mean(a.expr) if a.expr in self.table else
+                     float(self.errs(a.expr).mean()) for a in alts}
+            top = min(train.values())
             tol = max(0.05, 0.02 * top)
-            best = min((a for a in alts if a.bits <= top + tol), key=lambda a: (a.cost, a.bits))
-            if best.bits > orig.bits:
+            best = min((a for a in alts if train[a.expr] <= top + tol),
+                       key=lambda a: (a.cost, train[a.expr]))
+            if best.bits > orig.bits:  # never worse than the input on fresh points
                 best = orig
         front = pareto(alts)
         return Result(self.original, best.expr, orig.bits, best.bits, orig.cost, best.cost,

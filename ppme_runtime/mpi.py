@@ -1,0 +1,831 @@
+"""Many ranks: Cartesian domain decomposition, ghost layers, migration, collective checks
+and parallel output, on mpi4py (imported only here, and only when a run has ranks).
+
+How a run goes parallel (``go_parallel``, called by ``SimulationBase`` after ``init``):
+every rank builds the whole scene and runs the init block *replicated*, with the same
+seed, so the initial state is bit-for-bit the one-rank state; then each rank keeps the
+particles inside its sub-domain and the exchange below takes over the ghosts. The
+decomposition is a Cartesian product of slabs: ``MPI.Compute_dims`` factors, the largest
+given to the longest axis of the particle distribution; the cuts along an axis sit at the
+quantiles of the particles' coordinates (between two distinct values, so a lattice plane is
+never split), or at grid-cell boundaries for a set created on a grid.
+
+``MPIExchange`` has the interface of ``ghosts.PeriodicSelfExchange``:
+
+- ``build(sets, margin)``: every owned particle within ``margin`` of its sub-domain's faces
+  is tested against every rank's box widened by ``margin``, under every periodic image
+  (shift by -L, 0, +L per periodic axis); each hit becomes a ghost on that rank (a shifted
+  one on this rank when the rank spans a periodic axis). Ghosts carry ``pos``, ``id`` and
+  only the set's ``ghosted`` properties (the liveness result).
+- ``update(set, names)``: the same ghosts, refreshed with one ``Alltoallv`` of the named
+  properties (positions with their image shift added by the sender).
+- ``migrate(scene, tables)`` (called by ``Scene.rebuild`` after wrapping and removal, before
+  ghosts and lists): an owned particle whose position is in another rank's box moves there
+  with all its properties and its id, and the rows of every contact table whose first
+  particle it is (contacts are keyed by ids) move with it; then the particle imbalance is
+  measured and, above ``threshold``, the cuts are moved to the new quantiles and the
+  particles migrate once more.
+
+Newton's third law across ranks is avoided, not accumulated back: the generated scenes use
+full lists, and a half list lists a pair with a ghost from both sides (``neighbours.py``),
+so every rank computes each pair for its own particle and ghosts are never written back.
+
+Pair sums on two ranks visit the same neighbours in another order (ghost slots differ), so
+results agree with one rank to rounding (about 1e-16 per step, grown by the dynamics), not
+bit for bit; grid stencils are bit-identical (same formula, same order).
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+from numba import njit
+
+from .checks import NonFiniteError, find_nonfinite
+from .output import _VTK_TYPES, CSVSeries, atomic_write_text, write_vtu
+from .particles import ParticleSet
+
+DEFAULT_IMBALANCE_THRESHOLD = 1.15  # max / mean owned particles that triggers new cuts
+
+
+def _MPI():
+    from mpi4py import MPI  # only ever imported on a run with ranks
+
+    return MPI
+
+
+# ---------------------------------------------------------------------- decomposition
+def choose_dims(size: int, extents) -> list[int]:
+    """Ranks per axis: ``MPI.Compute_dims`` factors (descending), the largest factor on the
+    longest extent."""
+    extents = np.asarray(extents, float)
+    factors = sorted(_MPI().Compute_dims(size, extents.size), reverse=True)
+    dims = [1] * extents.size
+    for f, a in zip(factors, np.argsort(-extents, kind="stable")):
+        dims[int(a)] = int(f)
+    return dims
+
+
+def _quantile_cuts(x: np.ndarray, parts: int, lo: float, hi: float) -> np.ndarray:
+    """``parts - 1`` interior cuts that split the values x into near-equal counts, each cut
+    midway between two distinct values (a lattice plane stays on one side)."""
+    if parts == 1:
+        return np.zeros(0)
+    xs = np.sort(np.asarray(x, float))
+    cuts = []
+    for k in range(1, parts):
+        if xs.size < 2:
+            cuts.append(lo + (hi - lo) * k / parts)
+            continue
+        i = int(round(xs.size * k / parts))
+        i = min(max(i, 1), xs.size - 1)
+        a, b = xs[i - 1], xs[i]
+        if a == b:  # move to the nearest change of value
+            up = np.searchsorted(xs, a, side="right")
+            down = np.searchsorted(xs, a, side="left")
+            if up < xs.size and (up - i <= i - down or down == 0):
+                a, b = xs[up - 1], xs[up]
+            elif down > 0:
+                a, b = xs[down - 1], xs[down]
+        cuts.append(0.5 * (a + b) if a != b else a)
+    return np.maximum.accumulate(np.asarray(cuts))
+
+
+class Decomposition:
+    """A Cartesian split of the domain: ``dims[a]`` slabs along axis a separated by
+    ``cuts[a]`` (interior cut positions). Rank = C-order index of its slab coordinates.
+    Outer sides of a non-periodic axis extend to infinity (a grain a little beyond a wall
+    or an open side before its removal still has an owner)."""
+
+    def __init__(self, domain, dims, cuts):
+        self.domain = domain
+        self.dims = [int(p) for p in dims]
+        self.cuts = [np.asarray(c, float).reshape(-1) for c in cuts]
+        self.size = int(np.prod(self.dims))
+        d = domain
+        self.edges = []
+        for a in range(d.dim):
+            lo = d.lo[a] if d.periodic[a] else -np.inf
+            hi = d.hi[a] if d.periodic[a] else np.inf
+            self.edges.append(np.concatenate([[lo], self.cuts[a], [hi]]))
+
+    def coords(self, rank: int) -> tuple[int, ...]:
+        return tuple(int(c) for c in np.unravel_index(rank, self.dims))
+
+    def rank_of(self, coords) -> int:
+        return int(np.ravel_multi_index(tuple(coords), self.dims))
+
+    def box(self, rank: int) -> tuple[np.ndarray, np.ndarray]:
+        c = self.coords(rank)
+        lo = np.array([self.edges[a][c[a]] for a in range(len(c))])
+        hi = np.array([self.edges[a][c[a] + 1] for a in range(len(c))])
+        return lo, hi
+
+    def owner(self, pos: np.ndarray) -> np.ndarray:
+        """Rank owning each position (box [cut_k, cut_k+1) per axis)."""
+        pos = np.asarray(pos, float).reshape(-1, self.domain.dim)
+        coords = [np.searchsorted(self.cuts[a], pos[:, a], side="right")
+                  for a in range(self.domain.dim)]
+        return np.ravel_multi_index(coords, self.dims).astype(np.int64)
+
+    def __repr__(self) -> str:
+        return f"Decomposition(dims={self.dims}, cuts={[c.tolist() for c in self.cuts]})"
+
+    # ------------------------------------------------------------------ choosing the cuts
+    @classmethod
+    def from_points(cls, domain, size: int, points: np.ndarray, dims=None) -> "Decomposition":
+        """Cuts at the quantiles of ``points`` along the split axes."""
+        points = np.asarray(points, float).reshape(-1, domain.dim)
+        if dims is None:
+            dims = choose_dims(size, cls._extents(domain, points))
+        cuts = [_quantile_cuts(points[:, a], dims[a], domain.lo[a], domain.hi[a])
+                for a in range(domain.dim)]
+        return cls(domain, dims, cuts)
+
+    @classmethod
+    def for_grid(cls, domain, size: int, shape, spacing) -> "Decomposition":
+        """Cuts at grid-cell boundaries, as even as the point counts allow."""
+        dims = choose_dims(size, np.asarray(shape, float) * np.asarray(spacing, float))
+        cuts = []
+        for a in range(domain.dim):
+            k = np.round(np.arange(1, dims[a]) * shape[a] / dims[a]).astype(int)
+            cuts.append(domain.lo[a] + k * spacing[a])
+        return cls(domain, dims, cuts)
+
+    @staticmethod
+    def _extents(domain, points) -> np.ndarray:
+        """The length to split per axis: the domain's on periodic axes, else the particles'
+        spread (the avalanche fills the lower half of a long box)."""
+        ext = domain.length.copy()
+        if points.shape[0]:
+            spread = points.max(axis=0) - points.min(axis=0)
+            ext = np.where(domain.periodic, ext, np.minimum(ext, spread))
+        return ext
+
+
+# ---------------------------------------------------------------------- packing rows
+def _columns(ps: ParticleSet, names) -> list[tuple[str, int]]:
+    return [(nm, ps.arrays[nm].shape[1] if ps.arrays[nm].ndim == 2 else 1) for nm in names]
+
+
+def _pack(ps: ParticleSet, names, slots: np.ndarray, shift: np.ndarray | None = None) -> np.ndarray:
+    """Rows of float64 (integers travel bit for bit as float64 views)."""
+    cols = _columns(ps, names)
+    out = np.empty((slots.size, sum(c for _, c in cols)))
+    at = 0
+    for nm, c in cols:
+        v = ps.arrays[nm][slots]
+        if nm == "pos" and shift is not None:
+            v = v + shift
+        if v.dtype == np.int64:
+            v = v.view(np.float64)
+        out[:, at:at + c] = v.reshape(slots.size, c)
+        at += c
+    return out
+
+
+def _unpack(ps: ParticleSet, names, rows: np.ndarray) -> dict[str, np.ndarray]:
+    out = {}
+    at = 0
+    for nm, c in _columns(ps, names):
+        a = ps.arrays[nm]
+        block = np.ascontiguousarray(rows[:, at:at + c])
+        if a.dtype == np.int64:
+            block = block.view(np.int64)
+        block = block.astype(a.dtype, copy=False)
+        out[nm] = block.reshape(-1) if a.ndim == 1 else block
+        at += c
+    return out
+
+
+def _alltoallv(comm, blocks: list[np.ndarray], ncols: int, counts=None):
+    """Exchange row blocks (``blocks[r]`` goes to rank r). Returns (rows, rows per source).
+    ``counts`` = (send rows, receive rows) when both sides already know them."""
+    MPI = _MPI()
+    size = comm.Get_size()
+    if counts is None:
+        scount = np.array([b.shape[0] for b in blocks], dtype=np.int64)
+        rcount = np.empty(size, dtype=np.int64)
+        comm.Alltoall(scount, rcount)
+    else:
+        scount, rcount = counts
+    send = np.concatenate(blocks) if blocks else np.empty((0, ncols))
+    send = np.ascontiguousarray(send.reshape(-1, ncols), dtype=np.float64)
+    recv = np.empty((int(rcount.sum()), ncols))
+    sc = (scount * ncols).astype(np.int64)
+    rc = (rcount * ncols).astype(np.int64)
+    sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
+    rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
+    comm.Alltoallv([send, (sc.tolist(), sd.tolist()), MPI.DOUBLE],
+                   [recv, (rc.tolist(), rd.tolist()), MPI.DOUBLE])
+    return recv, rcount
+
+
+# ---------------------------------------------------------------------- the exchange
+class _GhostPlan:
+    """Who gets which of my particles as ghosts, and how many ghosts I get from whom."""
+
+    def __init__(self, slots, shift, scount, rcount):
+        self.slots = slots          # my owned slots, grouped by destination rank
+        self.shift = shift          # image shift added to each one's position
+        self.scount = scount        # rows sent per rank
+        self.rcount = rcount        # rows received per rank (my ghosts, in rank order)
+        self.offsets = np.concatenate([[0], np.cumsum(scount)])
+
+
+class MPIExchange:
+    """Ghosts and migration across ranks (see the module docstring)."""
+
+    def __init__(self, domain, comm, decomposition: Decomposition,
+                 threshold: float = DEFAULT_IMBALANCE_THRESHOLD):
+        self.domain = domain
+        self.comm = comm
+        self.rank = comm.Get_rank()
+        self.size = comm.Get_size()
+        self.decomp = decomposition
+        self.threshold = float(threshold)
+        self.plans: dict[str, _GhostPlan] = {}
+        self.margin = 0.0
+        # traffic accounting (the bench's ghost bytes vs a full-property exchange)
+        self.ghost_bytes = 0            # bytes this rank sent in ghost builds and updates
+        self.full_ghost_bytes = 0       # what sending every property of those ghosts costs
+        self.migrated = 0               # particles this rank sent away
+        self.contacts_migrated = 0      # contact rows this rank sent away
+        self.rebalances = 0
+        self.imbalance = 1.0
+        per = np.flatnonzero(domain.periodic)
+        combos = [np.zeros(domain.dim)]
+        for c in itertools.product((-1, 0, 1), repeat=per.size):
+            if any(c):
+                s = np.zeros(domain.dim)
+                s[per] = np.asarray(c) * domain.length[per]
+                combos.append(s)
+        self.shifts = combos
+
+    # ------------------------------------------------------------------ geometry
+    def region(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """The cell-grid region: my box, widened by the ghost margin (infinite sides are cut
+        at the domain; positions beyond are clamped into the border cells)."""
+        lo, hi = self.decomp.box(self.rank)
+        d = self.domain
+        lo = np.where(np.isfinite(lo), lo, d.lo)
+        hi = np.where(np.isfinite(hi), hi, d.hi)
+        return lo - margin, hi + margin
+
+    # ------------------------------------------------------------------ ghosts
+    def build(self, sets: list[ParticleSet], margin: float) -> None:
+        d = self.domain
+        for a in np.flatnonzero(d.periodic):
+            if 2.0 * margin > d.length[a]:
+                raise ValueError(
+                    f"periodic axis {a} is {d.length[a]:g} long, shorter than twice the "
+                    f"neighbour range {margin:g}: a particle would meet two images of another")
+        self.margin = margin
+        boxes = [self.decomp.box(r) for r in range(self.size)]
+        my_lo, my_hi = boxes[self.rank]
+        for ps in sets:
+            n = ps.n_local
+            pos = ps.arrays["pos"][:n].astype(np.float64)
+            # only a particle within margin of my faces can be within margin of another box
+            near = np.zeros(n, bool)
+            for a in range(d.dim):
+                near |= (pos[:, a] < my_lo[a] + margin) | (pos[:, a] >= my_hi[a] - margin)
+            cand = np.flatnonzero(near)
+            cpos = pos[cand]
+            slots = [[] for _ in range(self.size)]
+            shifts = [[] for _ in range(self.size)]
+            for k, s in enumerate(self.shifts):
+                xs = cpos + s if k else cpos
+                for r in range(self.size):
+                    if r == self.rank and k == 0:
+                        continue
+                    lo, hi = boxes[r]
+                    hit = np.all((xs >= lo - margin) & (xs < hi + margin), axis=1)
+                    if hit.any():
+                        sel = cand[hit]
+                        slots[r].append(sel)
+                        shifts[r].append(np.broadcast_to(s, (sel.size, d.dim)))
+            slot_cat = [np.concatenate(s) if s else np.zeros(0, np.int64) for s in slots]
+            shift_cat = [np.concatenate(s) if s else np.zeros((0, d.dim)) for s in shifts]
+            names = ["pos", "id", *sorted(ps.ghosted)]
+            blocks = [_pack(ps, names, slot_cat[r], shift_cat[r]) for r in range(self.size)]
+            ncols = sum(c for _, c in _columns(ps, names))
+            recv, rcount = _alltoallv(self.comm, blocks, ncols)
+            scount = np.array([s.size for s in slot_cat], dtype=np.int64)
+            self.plans[ps.name] = _GhostPlan(np.concatenate(slot_cat).astype(np.int64),
+                                             np.concatenate(shift_cat), scount, rcount)
+            self._account(ps, names, int(scount.sum()))
+            k = recv.shape[0]
+            ps.n_ghost = 0
+            ps.reserve(n + k)
+            ps.n_ghost = k
+            for nm, v in _unpack(ps, names, recv).items():
+                ps.arrays[nm][n:n + k] = v
+
+    def update(self, ps: ParticleSet, names) -> None:
+        plan = self.plans.get(ps.name)
+        if plan is None:
+            return
+        send_names = []
+        for nm in names:
+            if nm == "id":
+                continue  # ids of ghosts never change between builds
+            if nm != "pos" and nm not in ps.ghosted:
+                raise KeyError(f"property {nm!r} of set {ps.name!r} is not ghosted")
+            send_names.append(nm)
+        if not send_names:
+            return
+        ncols = sum(c for _, c in _columns(ps, send_names))
+        rows = _pack(ps, send_names, plan.slots, plan.shift if "pos" in send_names else None)
+        recv, _ = _alltoallv(self.comm, [rows], ncols, (plan.scount, plan.rcount))
+        self._account(ps, send_names, int(plan.scount.sum()))
+        n = ps.n_local
+        k = recv.shape[0]
+        for nm, v in _unpack(ps, send_names, recv).items():
+            ps.arrays[nm][n:n + k] = v
+
+    def _account(self, ps: ParticleSet, names, rows: int) -> None:
+        self.ghost_bytes += rows * 8 * sum(c for _, c in _columns(ps, names))
+        full = ["pos", "id", *ps.props]
+        self.full_ghost_bytes += rows * 8 * sum(c for _, c in _columns(ps, full))
+
+    # ------------------------------------------------------------------ migration
+    def migrate(self, scene, tables: dict) -> dict:
+        """Send owned particles (and their contact rows) to the owners of their positions;
+        re-decompose once when the imbalance exceeds the threshold. Returns the tables."""
+        tables = self._migrate_once(scene, tables)
+        self.imbalance = self.measure_imbalance(scene)
+        if self.imbalance > self.threshold:
+            self.decomp = self._rebalanced(scene)
+            self.rebalances += 1
+            tables = self._migrate_once(scene, tables)
+            self.imbalance = self.measure_imbalance(scene)
+        return tables
+
+    def _migrate_once(self, scene, tables: dict) -> dict:
+        leaving: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for ps in scene.sets.values():
+            if ps.grid_shape is not None:
+                continue  # a grid set keeps its block (its points never change owner)
+            n = ps.n_local
+            owner = self.decomp.owner(ps.arrays["pos"][:n])
+            go = owner != self.rank
+            names = ["pos", "id", *ps.props]
+            blocks = []
+            for r in range(self.size):
+                sel = np.flatnonzero(owner == r) if r != self.rank else np.zeros(0, np.int64)
+                blocks.append(_pack(ps, names, sel))
+            ncols = sum(c for _, c in _columns(ps, names))
+            recv, _ = _alltoallv(self.comm, blocks, ncols)
+            ids_out = ps.arrays["id"][:n][go]
+            order = np.argsort(ids_out, kind="stable")
+            leaving[ps.name] = (ids_out[order], owner[go][order])
+            self.migrated += int(go.sum())
+            ps.remove(go, count_as_removed=False)
+            if recv.shape[0]:
+                vals = _unpack(ps, names, recv)
+                ps.add(vals.pop("pos"), ids=vals.pop("id"), **vals)
+        return self._migrate_tables(scene, tables, leaving)
+
+    def _migrate_tables(self, scene, tables: dict, leaving: dict) -> dict:
+        """Contact rows follow their first particle (the owned side of the pair)."""
+        out = {}
+        for cname in sorted(scene.contacts):
+            cs = scene.contacts[cname]
+            table = tables.get(cname) or {}
+            new_table = {}
+            for key in sorted(cs.nlist.blocks):
+                comps = cs.components
+                idi, idj, vals = table.get(key, (np.zeros(0, np.int64), np.zeros(0, np.int64),
+                                                 np.zeros((0, comps), cs.dtype)))
+                lids, ldest = leaving.get(key[0], (np.zeros(0, np.int64), np.zeros(0, np.int64)))
+                dest = np.full(idi.size, self.rank, dtype=np.int64)
+                if lids.size and idi.size:
+                    at = np.minimum(np.searchsorted(lids, idi), lids.size - 1)
+                    hit = lids[at] == idi
+                    dest[hit] = ldest[at[hit]]
+                rows = np.empty((idi.size, 2 + comps))
+                rows[:, 0] = idi.astype(np.int64).view(np.float64)
+                rows[:, 1] = idj.astype(np.int64).view(np.float64)
+                rows[:, 2:] = np.asarray(vals, np.float64).reshape(idi.size, comps)
+                blocks = [rows[(dest == r) & (r != self.rank)] for r in range(self.size)]
+                recv, _ = _alltoallv(self.comm, blocks, 2 + comps)
+                self.contacts_migrated += int((dest != self.rank).sum())
+                keep = np.concatenate([rows[dest == self.rank], recv])
+                new_table[key] = (np.ascontiguousarray(keep[:, 0]).view(np.int64).copy(),
+                                  np.ascontiguousarray(keep[:, 1]).view(np.int64).copy(),
+                                  keep[:, 2:].astype(cs.dtype))
+            out[cname] = new_table
+        return out
+
+    # ------------------------------------------------------------------ load balance
+    def measure_imbalance(self, scene) -> float:
+        counts = self.counts(scene)
+        mean = counts.mean()
+        return float(counts.max() / mean) if mean > 0 else 1.0
+
+    def counts(self, scene) -> np.ndarray:
+        """Owned particles of the mobile sets per rank (what the step's cost follows)."""
+        mine = sum(ps.n_local for ps in scene.sets.values() if not ps.immobile) or \
+            sum(ps.n_local for ps in scene.sets.values())
+        return np.asarray(self.comm.allgather(int(mine)), dtype=float)
+
+    def _rebalanced(self, scene) -> Decomposition:
+        """New cuts at the quantiles of all ranks' mobile particles (same dims)."""
+        sets = [ps for ps in scene.sets.values() if not ps.immobile] or list(scene.sets.values())
+        local = np.concatenate([ps.arrays["pos"][:ps.n_local] for ps in sets]) if sets else \
+            np.zeros((0, self.domain.dim))
+        d = self.domain
+        cuts = []
+        for a in range(d.dim):
+            if self.decomp.dims[a] == 1:
+                cuts.append(np.zeros(0))
+                continue
+            x = np.concatenate(self.comm.allgather(np.ascontiguousarray(local[:, a])))
+            if d.periodic[a]:
+                x = x - d.length[a] * np.floor((x - d.lo[a]) / d.length[a])
+            cuts.append(_quantile_cuts(x, self.decomp.dims[a], d.lo[a], d.hi[a]))
+        return Decomposition(d, self.decomp.dims, cuts)
+
+
+# ---------------------------------------------------------------------- grid sets
+class MPIGridStencil:
+    """``GridStencil`` on this rank's block of a grid: a one-point halo per axis exchanged
+    with the neighbouring blocks (``Sendrecv``), then the same second-order formulas as
+    ``operators.GridStencil`` in the same order, so the values are bit-identical."""
+
+    def __init__(self, comm, decomp: Decomposition, global_shape, offset, local_shape,
+                 spacing, periodic):
+        self.comm = comm
+        self.decomp = decomp
+        self.dim = len(global_shape)
+        self.gshape3 = np.ones(3, np.int64)
+        self.gshape3[:self.dim] = global_shape
+        self.off3 = np.zeros(3, np.int64)
+        self.off3[:self.dim] = offset
+        self.lshape3 = np.ones(3, np.int64)
+        self.lshape3[:self.dim] = local_shape
+        self.spacing = np.asarray(spacing, float)
+        self.h3 = np.ones(3)
+        self.h3[:self.dim] = self.spacing
+        self.per3 = np.ones(3, np.bool_)
+        self.per3[:self.dim] = periodic
+        self.periodic = np.asarray(periodic, bool)
+        self.n = int(np.prod(local_shape))
+        self.pad = np.zeros(3, np.int64)
+        self.pad[:self.dim] = 1
+        for a in range(self.dim):
+            if not self.periodic[a] and self.gshape3[a] > 1 and self.lshape3[a] < 4:
+                raise ValueError(f"grid axis {a}: a block of {self.lshape3[a]} points is too "
+                                 f"thin for the one-sided stencils (needs >= 4): use fewer ranks")
+        me = decomp.coords(comm.Get_rank())
+        MPI = _MPI()
+        self.neighbours = []
+        for a in range(self.dim):
+            pair = []
+            for step in (-1, 1):
+                c = list(me)
+                c[a] += step
+                if decomp.dims[a] == 1:
+                    pair.append(None)  # my own block wraps (or the side is physical)
+                    continue
+                if not 0 <= c[a] < decomp.dims[a]:
+                    if not self.periodic[a]:
+                        pair.append(MPI.PROC_NULL)
+                        continue
+                    c[a] %= decomp.dims[a]
+                pair.append(decomp.rank_of(c))
+            self.neighbours.append(pair)
+        self.halo_bytes = 0
+
+    def _halo(self, u: np.ndarray) -> np.ndarray:
+        s = self.lshape3
+        p = self.pad
+        P = np.zeros(tuple(s + 2 * p))
+        P[p[0]:p[0] + s[0], p[1]:p[1] + s[1], p[2]:p[2] + s[2]] = u[:self.n].reshape(tuple(s))
+        for a in range(self.dim):
+            lo_nb, hi_nb = self.neighbours[a]
+            first = [slice(None)] * 3
+            last = [slice(None)] * 3
+            lo_halo = [slice(None)] * 3
+            hi_halo = [slice(None)] * 3
+            first[a] = slice(1, 2)
+            last[a] = slice(s[a], s[a] + 1)
+            lo_halo[a] = slice(0, 1)
+            hi_halo[a] = slice(s[a] + 1, s[a] + 2)
+            first, last, lo_halo, hi_halo = map(tuple, (first, last, lo_halo, hi_halo))
+            if lo_nb is None:
+                if self.periodic[a]:
+                    P[lo_halo] = P[last]
+                    P[hi_halo] = P[first]
+                continue
+            send_up = np.ascontiguousarray(P[last])
+            recv_lo = np.empty_like(send_up)
+            self.comm.Sendrecv(send_up, dest=hi_nb, sendtag=2 * a, recvbuf=recv_lo,
+                               source=lo_nb, recvtag=2 * a)
+            send_down = np.ascontiguousarray(P[first])
+            recv_hi = np.empty_like(send_down)
+            self.comm.Sendrecv(send_down, dest=lo_nb, sendtag=2 * a + 1, recvbuf=recv_hi,
+                               source=hi_nb, recvtag=2 * a + 1)
+            _MPI_null = _MPI().PROC_NULL
+            if lo_nb != _MPI_null:
+                P[lo_halo] = recv_lo
+            if hi_nb != _MPI_null:
+                P[hi_halo] = recv_hi
+            self.halo_bytes += send_up.nbytes + send_down.nbytes
+        return P
+
+    def laplacian(self, u: np.ndarray, out: np.ndarray) -> np.ndarray:
+        P = self._halo(u)
+        if self.dim == 2 and self.periodic.all():
+            h = self.spacing
+            _pad_lap2_periodic(P, out, int(self.lshape3[0]), int(self.lshape3[1]),
+                               1 / h[0] ** 2, 1 / h[1] ** 2)
+        else:
+            _pad_lap(P, out, self.lshape3, self.off3, self.gshape3, self.h3, self.per3)
+        return out
+
+    def diff(self, u: np.ndarray, axis: int, out: np.ndarray) -> np.ndarray:
+        P = self._halo(u)
+        _pad_diff(P, out, self.lshape3, self.off3, self.gshape3, self.h3, self.per3, axis)
+        return out
+
+    def gradient(self, u: np.ndarray, out: np.ndarray) -> np.ndarray:
+        P = self._halo(u)
+        tmp = np.empty(self.n)
+        for a in range(self.dim):
+            _pad_diff(P, tmp, self.lshape3, self.off3, self.gshape3, self.h3, self.per3, a)
+            out[: self.n, a] = tmp
+        return out
+
+
+@njit(cache=True)
+def _pad_lap2_periodic(P, out, nx, ny, ihx2, ihy2):
+    for ix in range(nx):
+        for iy in range(ny):
+            c = P[ix + 1, iy + 1, 0]
+            out[ix * ny + iy] = ((P[ix, iy + 1, 0] - 2.0 * c + P[ix + 2, iy + 1, 0]) * ihx2
+                                 + (P[ix + 1, iy, 0] - 2.0 * c + P[ix + 1, iy + 2, 0]) * ihy2)
+
+
+@njit(cache=True)
+def _pad_at(P, q, a, m):
+    """P at padded index q moved by m along axis a."""
+    if a == 0:
+        return P[q[0] + m, q[1], q[2]]
+    if a == 1:
+        return P[q[0], q[1] + m, q[2]]
+    return P[q[0], q[1], q[2] + m]
+
+
+@njit(cache=True)
+def _pad_second(P, q, g, a, gshape, h, per):
+    n = gshape[a]
+    if n == 1:
+        return 0.0
+    ih2 = 1.0 / (h[a] * h[a])
+    i = g[a]
+    if per[a] or (0 < i < n - 1):
+        return (_pad_at(P, q, a, -1) - 2.0 * _pad_at(P, q, a, 0) + _pad_at(P, q, a, 1)) * ih2
+    sgn = 1 if i == 0 else -1
+    return (2.0 * _pad_at(P, q, a, 0) - 5.0 * _pad_at(P, q, a, sgn)
+            + 4.0 * _pad_at(P, q, a, 2 * sgn) - _pad_at(P, q, a, 3 * sgn)) * ih2
+
+
+@njit(cache=True)
+def _pad_first(P, q, g, a, gshape, h, per):
+    n = gshape[a]
+    if n == 1:
+        return 0.0
+    i2h = 0.5 / h[a]
+    i = g[a]
+    if per[a] or (0 < i < n - 1):
+        return (_pad_at(P, q, a, 1) - _pad_at(P, q, a, -1)) * i2h
+    sgn = 1 if i == 0 else -1
+    return sgn * (-3.0 * _pad_at(P, q, a, 0) + 4.0 * _pad_at(P, q, a, sgn)
+                  - _pad_at(P, q, a, 2 * sgn)) * i2h
+
+
+@njit(cache=True)
+def _pad_lap(P, out, lshape, off, gshape, h, per):
+    q = np.zeros(3, np.int64)
+    g = np.zeros(3, np.int64)
+    # pads are 1 on the grid's axes, 0 on the unit axes that make it 3-d
+    pad = np.array([(P.shape[0] - lshape[0]) // 2, (P.shape[1] - lshape[1]) // 2,
+                    (P.shape[2] - lshape[2]) // 2])
+    for i0 in range(lshape[0]):
+        for i1 in range(lshape[1]):
+            for i2 in range(lshape[2]):
+                q[0] = i0 + pad[0]
+                q[1] = i1 + pad[1]
+                q[2] = i2 + pad[2]
+                g[0] = i0 + off[0]
+                g[1] = i1 + off[1]
+                g[2] = i2 + off[2]
+                s = 0.0
+                for a in range(3):
+                    s += _pad_second(P, q, g, a, gshape, h, per)
+                out[(i0 * lshape[1] + i1) * lshape[2] + i2] = s
+
+
+@njit(cache=True)
+def _pad_diff(P, out, lshape, off, gshape, h, per, axis):
+    q = np.zeros(3, np.int64)
+    g = np.zeros(3, np.int64)
+    pad = np.array([(P.shape[0] - lshape[0]) // 2, (P.shape[1] - lshape[1]) // 2,
+                    (P.shape[2] - lshape[2]) // 2])
+    for i0 in range(lshape[0]):
+        for i1 in range(lshape[1]):
+            for i2 in range(lshape[2]):
+                q[0] = i0 + pad[0]
+                q[1] = i1 + pad[1]
+                q[2] = i2 + pad[2]
+                g[0] = i0 + off[0]
+                g[1] = i1 + off[1]
+                g[2] = i2 + off[2]
+                out[(i0 * lshape[1] + i1) * lshape[2] + i2] = _pad_first(P, q, g, axis, gshape, h, per)
+
+
+def grid_stencil(sim, ps: ParticleSet) -> MPIGridStencil:
+    ex = sim.scene.exchange
+    gshape, offset, lshape = ex.grid_blocks[ps.name]
+    return MPIGridStencil(sim.comm, ex.decomp, gshape, offset, lshape, ps.grid_spacing,
+                          sim.scene.domain.periodic)
+
+
+# ---------------------------------------------------------------------- going parallel
+def go_parallel(sim, comm, threshold: float | None = None) -> MPIExchange:
+    """Split the replicated scene over the ranks (see the module docstring) and switch its
+    ghosts and migration to ``MPIExchange``. Every rank holds the same particles here."""
+    scene = sim.scene
+    size = comm.Get_size()
+    if threshold is None:
+        threshold = DEFAULT_IMBALANCE_THRESHOLD
+    grid_sets = [ps for ps in scene.sets.values() if ps.grid_shape is not None]
+    if grid_sets:
+        g = grid_sets[0]
+        decomp = Decomposition.for_grid(scene.domain, size, g.grid_shape, g.grid_spacing)
+    else:
+        mobile = [ps for ps in scene.sets.values() if not ps.immobile] or list(scene.sets.values())
+        pts = np.concatenate([ps.arrays["pos"][:ps.n_local] for ps in mobile])
+        decomp = Decomposition.from_points(scene.domain, size, pts)
+    ex = MPIExchange(scene.domain, comm, decomp, threshold)
+    tables = {name: cs.export(scene.sets) for name, cs in scene.contacts.items()}
+    rank = comm.Get_rank()
+    ex.grid_blocks = {}
+    for ps in scene.sets.values():
+        n = ps.n_local
+        ps.n_ghost = 0
+        keep = decomp.owner(ps.arrays["pos"][:n]) == rank
+        if ps.grid_shape is not None:
+            # the kept points of a C-ordered grid are a C-ordered block of it
+            idx = np.array(np.unravel_index(np.flatnonzero(keep), ps.grid_shape))
+            offset = tuple(int(v) for v in idx.min(axis=1)) if idx.size else (0,) * ps.dim
+            lshape = tuple(int(v) for v in (idx.max(axis=1) - idx.min(axis=1) + 1)) \
+                if idx.size else (0,) * ps.dim
+            if int(np.prod(lshape)) != int(keep.sum()):
+                raise ValueError(f"grid set {ps.name!r}: rank {rank}'s points are not a block")
+            ex.grid_blocks[ps.name] = (tuple(ps.grid_shape), offset, lshape)
+            ps.grid_shape = lshape
+        ps.remove(~keep, count_as_removed=False)
+    # contact rows of particles another rank now owns are that rank's (it has them too)
+    for name, table in tables.items():
+        for key, (idi, idj, vals) in list(table.items()):
+            own = scene.sets[key[0]].slot_of_ids(idi) >= 0
+            table[key] = (idi[own], idj[own], vals[own])
+    scene.exchange = ex
+    scene.comm = comm
+    sim.ops.clear()  # operators built during init saw the whole grid
+    sim.ops._stamp.clear()
+    if scene.lists:
+        scene.rebuild(tables)
+    sim.seed(sim.seed_base + rank)  # independent streams for random numbers in the timeloop
+    _abort_on_uncaught_exception(comm)
+    return ex
+
+
+def _abort_on_uncaught_exception(comm) -> None:
+    """An exception on one rank must not leave the others waiting in a collective: print
+    it, then abort the whole job (as ``python -m mpi4py`` does)."""
+    previous = sys.excepthook
+    if getattr(previous, "_ppme_abort", False):
+        return
+
+    def hook(kind, value, tb):
+        previous(kind, value, tb)
+        sys.stderr.flush()
+        comm.Abort(1)
+
+    hook._ppme_abort = True
+    sys.excepthook = hook
+
+
+# ---------------------------------------------------------------------- collective check
+def check_finite_collective(sim) -> None:
+    """Every rank looks at its own particles; if any found a non-finite value, all ranks
+    raise the same ``NonFiniteError`` (the hit with the smallest particle id)."""
+    MPI = _MPI()
+    hit = None
+    names = sim.state
+    for ps in sim.scene.sets.values():
+        found = find_nonfinite(ps, None if names is None else names.get(ps.name))
+        if found is not None:
+            prop, slot, comp = found
+            a = ps.arrays[prop]
+            value = float(a[slot] if comp < 0 else a[slot, comp])
+            cand = (int(ps.arrays["id"][slot]), ps.name, prop, comp, value)
+            if hit is None or cand[0] < hit[0]:
+                hit = cand
+    if not sim.comm.allreduce(hit is not None, op=MPI.LOR):
+        return
+    hits = [h for h in sim.comm.allgather(hit) if h is not None]
+    pid, set_name, prop, comp, value = min(hits, key=lambda h: h[0])
+    raise NonFiniteError(sim.step, set_name, pid, prop, comp, value, sim.time)
+
+
+# ---------------------------------------------------------------------- output
+class ParallelFrameWriter:
+    """One ``.vtu`` per rank (``name_000042_r1.vtu``) and, written by rank 0 once every
+    piece is on disk, a ``.pvtu`` index per frame and the ``.pvd`` series of the indices.
+    Every frame also reports the particle imbalance (``balance.csv``, rank 0)."""
+
+    def __init__(self, out_dir, name: str, comm):
+        from .output import PVDSeries
+
+        self.out_dir = Path(out_dir)
+        self.name = name
+        self.comm = comm
+        self.rank = comm.Get_rank()
+        self.size = comm.Get_size()
+        self.pvd = PVDSeries(self.out_dir / f"{name}.pvd") if self.rank == 0 else None
+        self.frames = 0
+
+    def write(self, ps: ParticleSet, names, step: int, time: float) -> Path:
+        n = ps.n_local
+        data = {"id": ps.arrays["id"][:n]}
+        for nm in names:
+            data[nm] = ps.arrays[nm][:n]
+        piece = f"{self.name}_{step:06d}_r{self.rank}.vtu"
+        write_vtu(self.out_dir / piece, ps.arrays["pos"][:n], data)
+        pieces = self.comm.gather(piece, root=0)  # after this every piece is written
+        index = self.out_dir / f"{self.name}_{step:06d}.pvtu"
+        if self.rank == 0:
+            atomic_write_text(index, pvtu_text(pieces, data, ps.dim))
+            self.pvd.add(time, index.name)
+        self.frames += 1
+        return index
+
+
+def pvtu_text(pieces: list[str], data: dict[str, np.ndarray], dim: int) -> str:
+    def decl(name, a):
+        a = np.asarray(a)
+        t = _VTK_TYPES.get(a.dtype, "Float64")
+        ncomp = a.shape[1] if a.ndim > 1 else 1
+        if ncomp == 2:
+            ncomp = 3  # vtu_bytes writes 2-vectors as 3-vectors
+        return f'<PDataArray type="{t}" Name={quoteattr(name)} NumberOfComponents="{ncomp}"/>'
+
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="PUnstructuredGrid" version="1.0" byte_order="LittleEndian" '
+             'header_type="UInt64">',
+             '<PUnstructuredGrid GhostLevel="0">', "<PPointData>"]
+    lines += [decl(nm, a) for nm, a in data.items()]
+    lines += ["</PPointData>", "<PPoints>",
+              '<PDataArray type="Float64" NumberOfComponents="3"/>', "</PPoints>"]
+    lines += [f"<Piece Source={quoteattr(p)}/>" for p in pieces]
+    lines += ["</PUnstructuredGrid>", "</VTKFile>"]
+    return "\n".join(lines) + "\n"
+
+
+def write_frame(sim, name: str, set_name: str, props) -> None:
+    """``SimulationBase._frame`` under MPI: the parallel frame plus the balance report."""
+    report_balance(sim)
+    if sim.out_dir is None:
+        return
+    w = sim.writers.get(name)
+    if w is None:
+        w = sim.writers[name] = ParallelFrameWriter(sim.out_dir, name, sim.comm)
+    w.write(sim.scene.sets[set_name], list(props), sim.step, sim.time)
+
+
+def report_balance(sim) -> float:
+    """Imbalance (max / mean owned mobile particles) at this frame, kept in
+    ``sim.balance`` and written to ``balance.csv`` by rank 0."""
+    ex = sim.scene.exchange
+    counts = ex.counts(sim.scene)
+    imb = float(counts.max() / counts.mean()) if counts.mean() > 0 else 1.0
+    row = {"imbalance": imb, "min_particles": int(counts.min()),
+           "max_particles": int(counts.max()), "rebalances": ex.rebalances}
+    if not hasattr(sim, "balance"):
+        sim.balance = []
+    sim.balance.append((sim.step, row))
+    if sim.out_dir is not None and sim.rank == 0:
+        s = sim.series.get("_balance")
+        if s is None:
+            s = sim.series["_balance"] = CSVSeries(sim.out_dir / "balance.csv", list(row))
+        s.append(sim.step, sim.time, row)
+    return imb
