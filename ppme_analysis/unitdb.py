@@ -5,7 +5,8 @@ pint knows the names (SI units, prefixes, derived units such as N, J, Pa, angles
 dimension and scale factor (``mm`` → ``[0.001 m]``). Importing pint and building its
 registry takes about 0.6 s, more than a whole lint is allowed, so every answer is stored
 in a JSON file (``$PPME_UNITS_CACHE``, else ``$XDG_CACHE_HOME/ppme/units.json``, else
-``~/.cache/ppme/units.json``) keyed by the installed pint version. A warm lint reads that
+``~/.cache/ppme/units.json``) keyed by the installed pint version
+(``{"format": 2, "versions": {"0.25.3": {"N": [1.0, ["1", "1", "-2", ...]], ...}}}``). A warm lint reads that
 file and never imports pint. Names pint does not know are cached too (as errors), so a
 typo does not pay for pint on every run either.
 
@@ -21,7 +22,7 @@ import re
 
 from .dims import BASE_UNITS, DIMENSIONLESS, Dim, from_json, from_pint_dimensionality, to_json
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 
 # A unit name is one identifier-like word; anything else never goes to pint (whose parser
 # would evaluate expressions).
@@ -96,38 +97,41 @@ class UnitDB:
             self._version = pint_version()
         return self._version
 
-    def _load(self) -> None:
-        self._loaded = True
-        if not self.persistent:
-            return
+    def _read(self) -> dict:
+        """The cache file's answers per pint version ({} when absent or unreadable)."""
         try:
             with open(self.path, encoding="utf-8") as f:
                 data = json.load(f)
         except (OSError, ValueError):
-            return
-        if (
-            isinstance(data, dict)
-            and data.get("format") == CACHE_FORMAT
-            and data.get("pint") == self.version
-            and isinstance(data.get("units"), dict)
-        ):
-            self._entries = data["units"]
+            return {}
+        if not isinstance(data, dict) or data.get("format") != CACHE_FORMAT:
+            return {}
+        versions = data.get("versions")
+        if not isinstance(versions, dict):
+            return {}
+        return {v: e for v, e in versions.items() if isinstance(e, dict)}
+
+    def _load(self) -> None:
+        self._loaded = True
+        if self.persistent:
+            self._entries = dict(self._read().get(self.version, {}))
 
     def save(self) -> None:
         """Write new answers (merged with what another process may have written meanwhile).
-        Failure to write (read-only home, say) only costs speed, so it is silent."""
+        Each pint version keeps its own answers in the one file, so a pre-commit
+        environment with another pint does not evict this one's. Failure to write
+        (read-only home, say) only costs speed, so it is silent."""
         if not self._new or not self.persistent:
             return
-        entries: dict = {}
-        try:
-            with open(self.path, encoding="utf-8") as f:
-                data = json.load(f)
-            if data.get("format") == CACHE_FORMAT and data.get("pint") == self.version:
-                entries = dict(data.get("units") or {})
-        except (OSError, ValueError, AttributeError):
-            pass
+        versions = self._read()
+        entries = dict(versions.get(self.version, {}))
         entries.update(self._new)
-        payload = {"format": CACHE_FORMAT, "pint": self.version, "units": entries}
+        versions[self.version] = entries
+        if len(versions) > 4:  # old pints: drop all but the newest few written
+            for old in list(versions)[: len(versions) - 4]:
+                if old != self.version:
+                    del versions[old]
+        payload = {"format": CACHE_FORMAT, "versions": versions}
         import tempfile  # only when writing: it imports random, shutil, ...
 
         tmp = None
@@ -343,3 +347,22 @@ def parse_unit_text(text: str, scope: UnitScope | None = None) -> Dim:
     if pos != len(tokens):
         raise UnitError(f"cannot read unit '{text}'")
     return d
+
+
+_QUANTITY_RE = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.*?)\s*$")
+
+
+def parse_quantity(text: str, scope: UnitScope | None = None) -> tuple[float, Dim]:
+    """A number with an optional unit, as on a command line: ``5e-5s``, ``5e-5 [s]``,
+    ``2.5 m/s``, ``3``. Returns (SI value, SI dimension). Raises UnitError."""
+    m = _QUANTITY_RE.match(text)
+    if m is None:
+        raise UnitError(f"cannot read quantity '{text}': it must start with a number")
+    value = float(m.group(1))
+    unit = m.group(2)
+    if unit.startswith("[") and unit.endswith("]"):
+        unit = unit[1:-1].strip()
+    if not unit:
+        return value, DIMENSIONLESS
+    d = parse_unit_text(unit, scope)
+    return value * d.scale, d.base

@@ -7,10 +7,13 @@ these helpers own the update rules and stage buffers. All act on the owned slots
 - ``euler(y, rhs, dt, n)``:  y += dt · rhs.
 - ``RK4(set, names)``: classic 4-stage Runge-Kutta with stage buffers::
 
-      rk.begin()                       # saves y0, zeroes the accumulator
+      rk.begin()
       for s in range(4):
-          <kernel writes dy/dt into rk.k[name] from the current y>
+          <kernel writes dy/dt into rk.k[name] from the current y = ps[name] (fetch it now)>
           rk.stage(s, dt)              # y = y0 + c_{s+1} dt k  (s < 3), final combination at s = 3
+
+  Stage 0 makes the state array y0 by swapping buffers (no copy), so the property arrays
+  change identity within a step; same arithmetic as the textbook form, bit for bit.
 
   ``rk.stage_time(s, t, dt)`` is the time at which stage s evaluates.
 - ``Leapfrog``: the equations in written order, each y += dt · rhs with the values already
@@ -36,18 +39,28 @@ def _axpy(y, x, a, m):
 
 
 @njit(cache=True)
-def _lincomb(y, y0, x, a, m):
+def _rk_first(y, y0, k, acc, a, m):
+    """Stage 1: acc = k1 and y = y0 + a k1 (y0 is the state, taken without a copy)."""
     for i in range(m):
-        y[i] = y0[i] + a * x[i]
+        ki = k[i]
+        acc[i] = ki
+        y[i] = y0[i] + a * ki
 
 
 @njit(cache=True)
-def _rk_stage(y, y0, k, acc, w, a, final, m):
-    """acc += w k; then y = y0 + a k (inner stages) or y = y0 + a acc (final): one pass."""
+def _rk_mid(y, y0, k, acc, a, m):
+    """Stages 2 and 3: acc += 2 k and y = y0 + a k."""
     for i in range(m):
-        s = acc[i] + w * k[i]
-        acc[i] = s
-        y[i] = y0[i] + a * (s if final else k[i])
+        ki = k[i]
+        acc[i] = acc[i] + 2.0 * ki
+        y[i] = y0[i] + a * ki
+
+
+@njit(cache=True)
+def _rk_last(y, y0, k, acc, a, m):
+    """Stage 4: y = y0 + a (acc + k4) with a = dt/6."""
+    for i in range(m):
+        y[i] = y0[i] + a * (acc[i] + k[i])
 
 
 def _flat(a: np.ndarray, n: int) -> tuple[np.ndarray, int]:
@@ -84,28 +97,36 @@ class RK4:
             for buf in (self.y0, self.acc, self.k):
                 if name not in buf or buf[name].shape != shape:
                     buf[name] = np.zeros(shape, ps.arrays[name].dtype)
+            # ghost and free slots of the swapped-in buffer must hold the set's values
+            y0 = self.y0[name]
+            y0[ps.n_local:] = ps.arrays[name][ps.n_local:]
 
     def begin(self) -> None:
         self._alloc()  # capacity may have grown since the last step
-        n = self.ps.n_local
-        for name in self.names:
-            self.y0[name][:n] = self.ps.arrays[name][:n]
-            self.acc[name][:n] = 0.0
 
     def stage_time(self, s: int, t: float, dt: float) -> float:
         return t + (0.0, 0.5, 0.5, 1.0)[s] * dt
 
     def stage(self, s: int, dt: float) -> None:
-        n = self.ps.n_local
+        """Combine stage s. At s = 0 the state array becomes y0 by a buffer swap (no copy),
+        so ``ps[name]`` is a different array after this call: fetch arrays per stage."""
+        ps = self.ps
+        n = ps.n_local
         for name in self.names:
-            y, _ = _flat(self.ps.arrays[name], n)
+            if s == 0:
+                state = ps.arrays[name]
+                ps.arrays[name] = self.y0[name]
+                self.y0[name] = state
+            y, _ = _flat(ps.arrays[name], n)
             y0, _ = _flat(self.y0[name], n)
             k, m = _flat(self.k[name], n)
             acc, _ = _flat(self.acc[name], n)
-            if s < 3:
-                _rk_stage(y, y0, k, acc, self.W[s], self.C[s] * dt, False, m)
+            if s == 0:
+                _rk_first(y, y0, k, acc, self.C[0] * dt, m)
+            elif s < 3:
+                _rk_mid(y, y0, k, acc, self.C[s] * dt, m)
             else:
-                _rk_stage(y, y0, k, acc, self.W[s], dt / 6.0, True, m)
+                _rk_last(y, y0, k, acc, dt / 6.0, m)
 
 
 class VelocityVerlet:

@@ -355,13 +355,22 @@ def lap2_periodic(u, i, nx, ny, ihx2, ihy2):
 
 @njit(cache=True)
 def _grid_lap2_periodic(u, out, nx, ny, ihx2, ihy2):
+    """Row by row: the two periodic ends apart, then a branch-free (vectorised) interior."""
     for ix in range(nx):
         row = ix * ny
         up = ((ix - 1) % nx) * ny
         dn = ((ix + 1) % nx) * ny
-        for iy in range(ny):
+        for e in range(2):
+            iy = 0 if e == 0 else ny - 1
             left = iy - 1 if iy > 0 else ny - 1
             right = iy + 1 if iy < ny - 1 else 0
             c = u[row + iy]
             out[row + iy] = ((u[up + iy] - 2.0 * c + u[dn + iy]) * ihx2
                              + (u[row + left] - 2.0 * c + u[row + right]) * ihy2)
+        ur = u[row:row + ny]
+        uu = u[up:up + ny]
+        ud = u[dn:dn + ny]
+        o = out[row:row + ny]
+        for iy in range(1, ny - 1):
+            c = ur[iy]
+            o[iy] = (uu[iy] - 2.0 * c + ud[iy]) * ihx2 + (ur[iy - 1] - 2.0 * c + ur[iy + 1]) * ihy2

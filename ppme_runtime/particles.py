@@ -185,14 +185,16 @@ class ParticleSet:
 
     def slot_of_ids(self, ids) -> np.ndarray:
         """Slots of the owned particles with the given ids (-1 where absent)."""
-        own = self.arrays["id"][: self.n_local]
-        order = np.argsort(own, kind="stable")
         ids = np.asarray(ids, dtype=np.int64)
-        pos = np.searchsorted(own[order], ids)
-        pos = np.minimum(pos, max(own.size - 1, 0))
-        found = own.size > 0
-        out = np.where(found & (own[order][pos] == ids) if found else False, order[pos] if found else -1, -1)
-        return np.asarray(out, dtype=np.int64)
+        own = self.arrays["id"][: self.n_local]
+        out = np.full(ids.shape, -1, dtype=np.int64)
+        if own.size == 0:
+            return out
+        order = np.argsort(own, kind="stable")
+        at = np.minimum(np.searchsorted(own[order], ids), own.size - 1)
+        hit = own[order][at] == ids
+        out[hit] = order[at[hit]]
+        return out
 
     def __repr__(self) -> str:
         return (

@@ -49,10 +49,12 @@ def main():
     scene.comm = comm
     scene.setup()
 
-    def check(all_pos, label):
+    def check(gathered, label):
+        ids, all_pos = gathered
         mine = pairs_within(scene, "p", cutoff)
         got = set().union(*comm.allgather(mine))
-        want = brute_force_pairs(all_pos, all_pos, cutoff, dom, same=True)
+        want = {(int(ids[i]), int(ids[j]))
+                for i, j in brute_force_pairs(all_pos, all_pos, cutoff, dom, same=True)}
         if got != want:
             raise AssertionError(f"rank {rank} {label}: {len(got ^ want)} pairs differ "
                                  f"({len(got)} found, {len(want)} expected)")
@@ -65,31 +67,30 @@ def main():
     def gather_pos():
         ids = np.concatenate(comm.allgather(ps.arrays["id"][:ps.n_local]))
         p = np.concatenate(comm.allgather(ps.arrays["pos"][:ps.n_local]))
-        if np.unique(ids).size != n or ids.size != n:
+        expected = n - comm.allreduce(ps.removed)  # removed beyond an open side
+        if np.unique(ids).size != expected or ids.size != expected:
             raise AssertionError(f"ids are not a partition: {ids.size} owned, "
-                                 f"{np.unique(ids).size} distinct")
-        out = np.empty_like(p)
-        out[ids] = p
-        return out
+                                 f"{np.unique(ids).size} distinct, {expected} expected")
+        return ids, p
 
     npairs = check(gather_pos(), "after build")
     # move every particle by less than skin / 2, refresh ghosts, compare again
     step = np.random.default_rng(11 + rank).uniform(-1, 1, (ps.n_local, 3)) * (0.45 * skin / np.sqrt(3))
     ps.arrays["pos"][:ps.n_local] += step
-    assert not scene.needs_rebuild()
+    if not dom.open.any():
+        assert not scene.needs_rebuild()
     scene.update_ghosts("p", ("pos", "q"))
-    moved = gather_pos()
-    dom.wrap(moved)
-    check(moved, "after update")
+    check(gather_pos(), "after update")
     # a large move: the rebuild migrates particles, and the lists are right again
     ps.arrays["pos"][:ps.n_local] += np.array([1.3, -0.7, 0.4])
     assert scene.needs_rebuild()
     scene.rebuild()
-    moved = gather_pos()
-    check(moved, "after migration")
+    check(gather_pos(), "after migration")
+    removed = comm.allreduce(ps.removed)
+    migrated = comm.allreduce(ex.migrated)
     if rank == 0:
         print(f"OK ranks={comm.Get_size()} dims={decomp.dims} pairs={npairs} "
-              f"migrated={comm.allreduce(ex.migrated)}")
+              f"migrated={migrated} removed={removed}")
 
 
 if __name__ == "__main__":

@@ -221,7 +221,9 @@ def test_ordinal_round_trip_and_order(x):
     o = ordinal(np.array([x]))
     back = from_ordinal(o)[0]
     assert back == x
-    assert ordinal(np.nextafter(np.array([x]), np.inf))[0] == o[0] + 1 or x == np.finfo(float).max
+    with np.errstate(over="ignore"):
+        nxt = np.nextafter(np.array([x]), np.inf)
+    assert ordinal(nxt)[0] == o[0] + 1 or x == np.finfo(float).max
 
 
 def test_fma_is_exact_where_the_plain_formula_cancels():

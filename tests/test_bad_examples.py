@@ -36,7 +36,9 @@ NO_BAD_EXAMPLE = {
 
 def expectations(path: Path) -> set[tuple[int, str]]:
     out = set()
-    for number, line in enumerate(path.read_text(encoding="utf-8").split("\n"), start=1):
+    # errors="replace": a bad example may hold invalid UTF-8 on purpose (P005)
+    text = path.read_bytes().decode("utf-8", "replace")
+    for number, line in enumerate(text.split("\n"), start=1):
         m = EXPECT.search(line)
         if m:
             out |= {(number, c.strip()) for c in m.group(1).split(",")}

@@ -409,3 +409,41 @@ def test_unused_property_is_not_allocated_and_ghosts_only_what_is_read():
     src = dem_src().replace('    T: vector [N m] = 0\n', '    T: vector [N m] = 0\n    unused: scalar [1] = 0\n')
     ctx, mod = build(src, "dem_unused")
     assert "unused" not in mod.Simulation().scene.sets["grains"].props
+
+
+# --------------------------------------------------------------------------- Newton's third law
+
+def test_symmetric_pair_loops_use_half_lists_and_asymmetric_ones_do_not():
+    from ppme_analysis.codegen.emit import ModuleGen
+
+    def half(src):
+        ctx = pipeline.check(src, "x.ppme", stop_after="liveness")
+        return ModuleGen(ctx).half_lists
+
+    assert half(LJ.format(cells=5)) == {"nb": True}  # f antisymmetric, epot symmetric
+    assert half(dem_src()) == {"nb": True}  # F, u_t antisymmetric; T symmetric
+    # the neighbour's velocity alone has no parity: q.v(p, q) is not ±q.v(q, p)
+    odd = LJ.format(cells=5).replace("p.f += 24 ε (2 sr6² - sr6) / r2 rij", "p.f += q.v")
+    assert half(odd) == {"nb": False}
+    # an accumulated value that is read in the same loop must see every pair in order
+    reads = LJ.format(cells=5).replace("p.epot += 0.5 (4 ε (sr6² - sr6) - ecut)",
+                                       "p.epot += 0.5 (4 ε (sr6² - sr6) - ecut) + 0 p.epot")
+    assert half(reads) == {"nb": False}
+
+
+def test_full_and_half_lists_give_the_same_forces():
+    src = LJ.format(cells=5)
+    # the same forces written with the neighbour's velocity times zero: no parity, full list
+    full_src = src.replace("p.f += 24 ε (2 sr6² - sr6) / r2 rij",
+                           "p.f += 24 ε (2 sr6² - sr6) / r2 rij + 0 q.v")
+    _, half_mod = build(src, "lj_half")
+    _, full_mod = build(full_src, "lj_full")
+    a, b = half_mod.Simulation(seed=3), full_mod.Simulation(seed=3)
+    assert a.scene.lists["nb"].half and not b.scene.lists["nb"].half
+    a.run(30)
+    b.run(30)
+    ia = np.argsort(a.scene.sets["atoms"].arrays["id"][: a.scene.sets["atoms"].n_local])
+    ib = np.argsort(b.scene.sets["atoms"].arrays["id"][: b.scene.sets["atoms"].n_local])
+    fa = a.scene.sets["atoms"].local("f")[ia]
+    fb = b.scene.sets["atoms"].local("f")[ib]
+    assert np.abs(fa - fb).max() <= 1e-9 * np.abs(fb).max()

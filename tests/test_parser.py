@@ -651,3 +651,81 @@ def test_unwritable_cache_dir_falls_back(tmp_path):
     env = dict(os.environ, XDG_CACHE_HOME=str(blocker), HOME=str(blocker))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.strip() == "1 []"
+
+
+# --------------------------------------------------------------------------- the lexer against the grammar
+
+
+def _reference_tokens(text: str):
+    """Tokens of lark's own contextual lexer with lark's Indenter, from the grammar file
+    alone (no custom lexer): the reference the fast lexer must agree with."""
+    from lark import Lark, Token
+    from lark.indenter import Indenter
+
+    from ppme_analysis.syntax.parser import GRAMMAR_PATH
+
+    class _Ind(Indenter):
+        NL_type = "_NL"
+        OPEN_PAREN_types = ["LPAR", "LSQB"]
+        CLOSE_PAREN_types = ["RPAR", "RSQB"]
+        INDENT_type = "_INDENT"
+        DEDENT_type = "_DEDENT"
+        tab_len = 8
+
+    global _REFERENCE
+    try:
+        ref = _REFERENCE
+    except NameError:
+        ref = _REFERENCE = Lark(
+            GRAMMAR_PATH.read_text(encoding="utf-8"), parser="lalr", lexer="contextual", postlex=_Ind(),
+            keep_all_tokens=True, maybe_placeholders=True, start="start",
+        )
+    tree = ref.parse(text)
+    return [(t.type, str(t), t.line, t.column) for t in tree.scan_values(lambda v: isinstance(v, Token))
+            if t.type not in ("_INDENT", "_DEDENT")]
+
+
+def _fast_tokens(text: str):
+    from ppme_analysis.syntax import parser as ps
+
+    st = ps._get()
+    seen = []
+    lexer = st["lexer"]
+    real_lex = lexer.lex
+
+    def recording_lex(lexer_state, parser_state):
+        for tok in real_lex(lexer_state, parser_state):
+            if tok.type not in ("_INDENT", "_DEDENT"):
+                seen.append((tok.type, tok.value, tok.line, tok.column))
+            yield tok
+
+    lexer.lex = recording_lex
+    try:
+        program, diags = ps.parse(text)
+    finally:
+        del lexer.lex
+    assert diags == []
+    return seen
+
+
+def test_fast_lexer_agrees_with_the_grammar_on_the_examples():
+    for path in EXAMPLES:
+        text = path.read_text(encoding="utf-8")
+        assert _fast_tokens(text) == _reference_tokens(text + "\n" if not text.endswith("\n") else text), path.name
+
+
+def test_fast_lexer_agrees_with_the_grammar_on_generated_programs():
+    from hypothesis import HealthCheck, given, settings
+
+    from ppme_analysis.syntax.printer import to_source
+
+    from .strategies import programs
+
+    @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(programs(max_decls=4))
+    def check_one(program):
+        for unicode in (False, True):
+            text = to_source(program, unicode=unicode)
+            assert _fast_tokens(text) == _reference_tokens(text), text
+
+    check_one()

@@ -86,7 +86,9 @@ def test_export_and_remap_restore_state_after_permutation():
     idi, idj = nl.pairs(scene.sets, "a", "a")
     v[:, 0] = np.where(t == 1, idi * 1000.0 + idj, 0.0)  # a value that names its pair
     scene.sort_by_cell = False
+    ids_before = a.local("id").copy()
     scene.reorder("a", rng.permutation(a.n_local))
+    assert not np.array_equal(a.local("id"), ids_before)  # the slots did change
     v, t = cs.block("a", "a")
     idi, idj = nl.pairs(scene.sets, "a", "a")
     assert t.sum() > 50

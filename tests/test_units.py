@@ -174,19 +174,23 @@ def test_pint_version_without_importing_pint():
 def test_cache_is_keyed_by_pint_version(tmp_path):
     path = tmp_path / "units.json"
     planted = {"zorkmid": [2.0, ["1", "0", "0", "0", "0", "0", "0"]]}
-    path.write_text(json.dumps({"format": unitdb.CACHE_FORMAT, "pint": unitdb.pint_version(), "units": planted}))
+    mine = unitdb.pint_version()
+    path.write_text(json.dumps({"format": unitdb.CACHE_FORMAT, "versions": {mine: planted}}))
     db = unitdb.UnitDB(path=str(path))
     assert db.lookup("zorkmid") is Dim({"m": 1}, 2.0)  # read from the cache
-    path.write_text(json.dumps({"format": unitdb.CACHE_FORMAT, "pint": "0.0-other", "units": planted}))
+    path.write_text(json.dumps({"format": unitdb.CACHE_FORMAT, "versions": {"0.0-other": planted}}))
     db = unitdb.UnitDB(path=str(path))
     with pytest.raises(unitdb.UnitError):
         db.lookup("zorkmid")  # another pint's answers are not used
+    db.save()  # ... nor lost: each version keeps its own
+    versions = json.loads(path.read_text())["versions"]
+    assert versions["0.0-other"] == planted and "zorkmid" in versions[mine] and "N" in versions[mine]
 
 
 def test_damaged_cache_is_not_fatal(tmp_path):
     path = tmp_path / "units.json"
-    path.write_text(json.dumps({"format": unitdb.CACHE_FORMAT, "pint": unitdb.pint_version(),
-                                "units": {"N": ["x", None], "J": 7}}))
+    path.write_text(json.dumps({"format": unitdb.CACHE_FORMAT,
+                                "versions": {unitdb.pint_version(): {"N": ["x", None], "J": 7}}}))
     db = unitdb.UnitDB(path=str(path))
     assert db.lookup("N") is NEWTON and db.lookup("J") is JOULE
     path.write_text("{not json")
@@ -202,10 +206,9 @@ def test_cache_is_written_and_merged(tmp_path):
     b._entries["furlong_test"] = [201.168, ["1", "0", "0", "0", "0", "0", "0"]]
     b._new["furlong_test"] = b._entries["furlong_test"]
     b.save()
-    data = json.loads(path.read_text())
-    assert data["pint"] == unitdb.pint_version()
-    assert "N" in data["units"] and "furlong_test" in data["units"]
-    assert "J" in data["units"]  # the common units are stored while pint is loaded
+    units = json.loads(path.read_text())["versions"][unitdb.pint_version()]
+    assert "N" in units and "furlong_test" in units
+    assert "J" in units  # the common units are stored while pint is loaded
 
 
 _WARM_RUN = """
@@ -566,10 +569,10 @@ def test_hint_lists_every_candidate_when_nothing_prefers_one():
 
 
 def test_ann_dim_on_zero_literals_takes_the_other_side():
-    src = loop("if p.E > 0:", "    p.F = vec(0, 0, 1) k R")
+    src = loop("if p.E > 0:", "    p.F = vec(0, 0, 1) k R", "let e = k R R + 0")
     ctx = lint(src)
     zeros = [n for n in ctx.program.walk() if isinstance(n, ir.Num) and n.value == 0 and n.span.line >= line(src, "p.E > 0")]
-    assert [z.ann.get("dim") for z in zeros] == [JOULE, DIMENSIONLESS, DIMENSIONLESS]
+    assert [z.ann.get("dim") for z in zeros] == [JOULE, DIMENSIONLESS, DIMENSIONLESS, JOULE]
 
 
 def test_units_without_the_resolve_pass():
@@ -611,3 +614,17 @@ def test_unknown_unit_in_an_extern_signature_is_reported_once():
     decls = 'extern f(x: scalar [furlongs_]) -> scalar [m] from "mylib"\n'
     src = loop("p.E = k f(R) R", decls=decls)
     assert codes(src) == [("U012", line(src, "extern f"))]
+
+
+def test_parse_quantity_for_command_lines():
+    assert unitdb.parse_quantity("5e-5s") == (pytest.approx(5e-5), TIME)
+    assert unitdb.parse_quantity("5e-5 [s]") == (pytest.approx(5e-5), TIME)
+    v, d = unitdb.parse_quantity("36 km/h")
+    assert v == pytest.approx(10.0) and d is LENGTH / TIME
+    assert unitdb.parse_quantity("3") == (3.0, DIMENSIONLESS)
+    v, d = unitdb.parse_quantity("30 [deg]")
+    assert v == pytest.approx(math.pi / 6) and d is DIMENSIONLESS
+    with pytest.raises(unitdb.UnitError):
+        unitdb.parse_quantity("fast")
+    with pytest.raises(unitdb.UnitError):
+        unitdb.parse_quantity("2 zorkmids")

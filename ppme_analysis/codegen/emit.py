@@ -155,6 +155,8 @@ class ExprEmitter:
         self.outer: dict[str, V] = {}  # driver locals visible inside the kernel
         # properties of the loop particle kept in locals during its iteration
         self.cached: dict[tuple[str, str, str], V] = {}
+        # inside a half-list loop: id(Assign) -> (parity, neighbour binding, owned count)
+        self.half_reaction: dict[int, tuple] = {}
         # kernels name their locals on their own, so equal loops give equal kernels
         self.namer = Namer() if args is not None else gen.namer
         if args is not None:
@@ -468,10 +470,20 @@ class ExprEmitter:
         v = self.expr(s.value)
         if target.vector and not v.vector:
             v = self.vec_of(v)
-        v = self.tmp(v, "rhs") if s.op == "=" and target.vector else v
+        half = self.half_reaction.get(id(s))
+        v = self.tmp(v, "rhs") if (s.op == "=" and target.vector) or half else v
         op = s.op
         for tc, c in zip(target.comps, v.comps):
             self.lines.add(f"{tc} {op} {c}")
+        if half:
+            # Newton's third law: the pair is visited once, q gets the mirrored term
+            parity, qb, n_owned = half
+            qv = self.prop(qb, s.target.attr, s)
+            sign = "" if parity > 0 else "-"
+            self.lines.add(f"if {qb.index} < {n_owned}:")
+            with self.lines.indent():
+                for qc, c in zip(qv.comps, v.comps):
+                    self.lines.add(f"{qc} {op} {sign}{c}")
 
     def _s_If(self, s: ir.If) -> None:
         c = self.expr(s.cond)
@@ -547,7 +559,46 @@ class ModuleGen:
         self.state_props: dict[str, list[str]] = {}
         self._hoist_counter = 0
         self.prime_lines = Lines(2)
+        self._analyse_symmetry()
         self.hoist_values: list[tuple[ir.Expr, str, V]] = []
+
+    # ---- Newton's third law
+    def _analyse_symmetry(self) -> None:
+        """Which neighbour lists can be half lists (see codegen/symmetry.py)."""
+        from .symmetry import analyse
+
+        self.loop_symmetry: dict[int, object] = {}
+        verdicts: dict[str, list[bool]] = {}
+        for loop in self.program.walk():
+            if not isinstance(loop, ir.Foreach) or loop.set is None:
+                continue
+            for i, inner in enumerate(loop.body):
+                if not (isinstance(inner, ir.Foreach) and inner.neighbours_of == loop.var):
+                    continue
+                try:
+                    nl = self._nlist_of(inner, loop.set)
+                except (CodegenError, KeyError):
+                    continue
+                if loop.set not in nl.sets:
+                    continue
+                contacts = [c.name for c in self.contacts_decl.values() if c.nlist == nl.name]
+                sym = analyse(inner, contacts)
+                pre_ok = all(isinstance(x, ir.Assign) and isinstance(x.target, ir.Attr)
+                             for x in loop.body[:i])
+                nested = sum(isinstance(x, ir.Foreach) for x in loop.body) == 1
+                ok = sym.ok and pre_ok and nested and not self.sets[loop.set].immobile
+                self.loop_symmetry[id(inner)] = sym
+                verdicts.setdefault(nl.name, []).append(ok)
+        self.half_lists = {name: all(v) for name, v in verdicts.items()}
+        self.contact_sign: dict[str, float] = {}
+        for name, half in self.half_lists.items():
+            if half:
+                for inner_id, sym in self.loop_symmetry.items():
+                    for c, sign in sym.contacts.items():
+                        self.contact_sign[c] = float(sign)
+
+    def is_half(self, loop: ir.Foreach, nl: ir.Neighbours) -> bool:
+        return self.half_lists.get(nl.name, False) and id(loop) in self.loop_symmetry
 
     # ---- facts
     def _is_vector_type(self, p: ir.Param) -> bool:
@@ -648,6 +699,14 @@ class ModuleGen:
         n = k.args.add(f"n_{ascii_name(s.set)}", f"S[{s.set!r}].n_local")
         em.particles[s.var] = Binding(s.set, "i")
         em.derived = self._derived_for_loop(s, em)
+        body = s.body
+        split = self._half_split(s)
+        if split:
+            # every particle's own start (p.F = m g) before any pair adds to it
+            pre, body = s.body[:split], s.body[split:]
+            k.body.add(f"for i in range({n}):")
+            with k.body.indent():
+                em.stmts(pre)
         k.body.add(f"for i in range({n}):")
         with k.body.indent():
             # the particle's own properties that the loop writes live in locals during its
@@ -664,15 +723,26 @@ class ModuleGen:
                         stores.append(f"{c} = {nm}")
                     em.namer.used.update(names)
                     em.cached[(s.set, "i", prop)] = V(names, v.vector)
-                em.stmts(s.body)
+                em.stmts(body)
                 for st in stores:
                     k.body.add(st)
             else:
-                em.stmts(s.body)
+                em.stmts(body)
         if self._has_neighbour_loop(s.body) or em.derived:
             driver.lines.add("self._sync()")
             self._compute_derived_for_loop(driver, s)
         driver.lines.add(k.call())
+
+    def _half_split(self, s: ir.Foreach) -> int:
+        """Where a particle loop with a half-list neighbour loop splits (0: it does not)."""
+        for i, inner in enumerate(s.body):
+            if isinstance(inner, ir.Foreach) and inner.neighbours_of == s.var:
+                try:
+                    nl = self._nlist_of(inner, s.set)
+                except CodegenError:
+                    return 0
+                return i if self.is_half(inner, nl) and i > 0 else 0
+        return 0
 
     def _written_props(self, s: ir.Foreach) -> list[str]:
         out: list[str] = []
@@ -706,7 +776,9 @@ class ModuleGen:
             blk = f"self.scene.lists[{nl.name!r}].blocks[({outer.set!r}, {t!r})]"
             start = em.args.add(f"nb_start_{key}", f"{blk}.start")
             index = em.args.add(f"nb_index_{key}", f"{blk}.index")
-            em.lines.add(f"# neighbours of {s.neighbours_of} in {t}")
+            half = t == outer.set and self.is_half(s, nl)
+            em.lines.add(f"# neighbours of {s.neighbours_of} in {t}" +
+                         (" (half list: each pair once, Newton's third law)" if half else ""))
             em.lines.add(f"for k_{key} in range({start}[i], {start}[i + 1]):")
             with em.lines.indent():
                 em.lines.add(f"j = {index}[k_{key}]")
@@ -733,7 +805,14 @@ class ModuleGen:
                     em.contacts[c.name] = (arr, f"k_{key}")
                 em.particles[s.var] = Binding(t, "j")
                 em.scopes.append({})
+                saved_half = em.half_reaction
+                if t == outer.set and self.is_half(s, nl):
+                    sym = self.loop_symmetry[id(s)]
+                    n_owned = em.args.add(f"n_{ascii_name(t)}", f"S[{t!r}].n_local")
+                    em.half_reaction = {k: (par, em.particles[s.var], n_owned)
+                                        for k, par in sym.accumulations.items()}
                 em.stmts(s.body)
+                em.half_reaction = saved_half
                 em.scopes.pop()
                 del em.particles[s.var]
                 em.contacts = saved_contacts
@@ -1257,7 +1336,8 @@ def _build_scene(gen: ModuleGen) -> str:
         cut = em.expr(nl.cutoff).s
         skin = em.expr(nl.skin).s if nl.skin is not None else "0.0"
         sources = sorted(gen.sources_of.get(nl.name, set())) or None
-        L.add(f"scene.neighbour_list({nl.name!r}, {list(nl.sets)!r}, {cut}, {skin}, half=False, "
+        half = gen.half_lists.get(nl.name, False)
+        L.add(f"scene.neighbour_list({nl.name!r}, {list(nl.sets)!r}, {cut}, {skin}, half={half!r}, "
               f"sources={sources!r})")
         L.add(f"self.cut2[{nl.name!r}] = ({cut}) ** 2")
     for c in gen.contacts_decl.values():
@@ -1268,8 +1348,9 @@ def _build_scene(gen: ModuleGen) -> str:
             v = em.expr(c.init)
             init = f"({', '.join(v.comps)},)" if v.vector else v.s
         dtype = "float32" if (c.type and c.type.precision == "single") else "float64"
+        sign = gen.contact_sign.get(c.name, 1.0) if gen.half_lists.get(c.nlist) else 1.0
         L.add(f"scene.contact({c.name!r}, {c.nlist!r}, components={gen.contact_components[c.name]}, "
-              f"init={init}, dtype={dtype!r})")
+              f"init={init}, dtype={dtype!r}, swap_sign={sign!r})")
     for sname in sorted(gen.dcpse_sets):
         L.add(f"self.add_dcpse_list(scene, {sname!r})")
     L.add("return scene")

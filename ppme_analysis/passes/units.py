@@ -642,7 +642,6 @@ class _Inference:
         self.vars: list[Var] = []
         self.checks: list[Check] = []
         self.terms: dict[int, object] = {}  # id(expr) -> term
-        self.nodes: list = []  # every evaluated expr (kept alive for the ids)
         self.pending_nodes: list = []  # evaluated exprs whose term is not a plain Dim yet
         self._symcache: dict[int, object] = {}  # id(Symbol) -> term (symbols outlive the pass)
         self.params: dict[str, object] = {}
@@ -938,7 +937,7 @@ class _Inference:
                 u = self._unit(lay.region.unit)
                 region_len = u.base if u is not None else ERR
                 if u is not None:
-                    args = {"what": "the unit of the box region", "atext": _unit_text(lay.region.unit)}
+                    args = {"what": f"the unit {_unit_text(lay.region.unit)} of the box region", "atext": "it"}
                     self.checks.append(Check("U009", lay.region, u.base, length, args=args, hint=False))
             for iv in lay.region.axes:
                 for bound in (iv.lo, iv.hi):
@@ -1043,8 +1042,9 @@ class _Inference:
             term = declared
         elif s.value is not None:
             term = self._eval(s.value)
-            if term is ANY:
+            if term is ANY:  # let x = 0: what x later meets says its unit
                 term = self._new_var("local", s.name, s, DIMENSIONLESS, report=False)
+                self._set_term(s.value, term)
         else:
             term = ERR
         self.lets[id(s)] = term
@@ -1086,7 +1086,6 @@ class _Inference:
         compared with each term of a top-level sum rather than the terms with each other,
         so the message names the target: ``U V² is [1] but ∂U/∂t is [1/s]``."""
         terms = self.terms
-        nodes = self.nodes
         rule = self._rule
         sums: list = []  # (sum root, expectation or None)
         ifs: list = []  # if-expressions without an expectation
@@ -1172,8 +1171,7 @@ class _Inference:
                 for k in reversed(self._kids(node)):
                     stack.append((k, False, None, False))
                 continue
-            terms[id(node)] = r
-            nodes.append(node)
+            terms[id(node)] = r  # (ids are stable: the program keeps every node alive)
             if r.__class__ is Dim:
                 node.ann["dim"] = r
             else:
@@ -1713,31 +1711,42 @@ class _Inference:
         else:
             return
         known = []
+        zeros = []
         for leaf in ch.node:
-            d = self._subst(self._t(leaf))
+            t = self._t(leaf)
+            if t is ANY:
+                if isinstance(leaf, ir.Num):
+                    zeros.append(leaf)
+                continue
+            d = self._subst(t)
             if d is not None:
                 known.append((leaf, d))
-        if len(known) < 2:
+        if not known:
             return
         counts = Counter(d for _, d in known)
         best = max(counts.values())
         ref_dim = next(d for _, d in known if counts[d] == best)
         ref_node = next(leaf for leaf, d in known if d is ref_dim)
+        for leaf in zeros:  # a 0 among the terms has their unit
+            leaf.ann["dim"] = ref_dim
         for leaf, d in known:
             if d is not ref_dim:
                 self._report_check(Check("U001", leaf, None, None, b_node=ref_node), d, ref_dim)
-            elif isinstance(leaf, ir.Num) and self._t(leaf) is ANY:
-                leaf.ann["dim"] = ref_dim
+
+    def _source_lines(self) -> list[str]:
+        # split as the parser counts lines: at "\n" only (a "\r" before it is the break)
+        if self._lines is None:
+            self._lines = [ln[:-1] if ln.endswith("\r") else ln for ln in self.ctx.source.split("\n")]
+        return self._lines
 
     def _text(self, node) -> str:
         """What the program says for ``node``: its source text when it sits on one line
         (``U V²`` as written), else the printer's rendering."""
         sp = node.span
         if sp.line and sp.line == sp.end_line and sp.end_col > sp.col:
-            if self._lines is None:
-                self._lines = [ln[:-1] if ln.endswith("\r") else ln for ln in self.ctx.source.split("\n")]
-            if sp.line <= len(self._lines):
-                text = self._lines[sp.line - 1][sp.col - 1 : sp.end_col - 1].strip()
+            lines = self._source_lines()
+            if sp.line <= len(lines):
+                text = lines[sp.line - 1][sp.col - 1 : sp.end_col - 1].strip()
                 if text:
                     return text if len(text) <= 80 else text[:77] + "…"
         return _printer()(node)
@@ -1769,7 +1778,7 @@ class _Inference:
             return ""
         mul = [n for n, t in self.params.items() if self._subst(t) is ratio]
         div = [n for n, t in self.params.items() if self._subst(t) is ratio.inverse()]
-        if "dt" not in self.params and ratio is self.time and not ratio.dimensionless:
+        if "dt" not in self.params and ratio is self.time:
             mul.insert(0, "dt")
         if not mul and not div:
             return ""
@@ -1792,7 +1801,7 @@ class _Inference:
         mine = Counter(p(f) for f in _product_factors(node))
         if self._factor_index is None:
             index = []
-            for n in self.nodes:
+            for n in self.ctx.program.walk():
                 if isinstance(n, ir.BinOp) and n.op == "*":
                     index.append(Counter(p(f) for f in _product_factors(n)))
             self._factor_index = index
@@ -1811,7 +1820,7 @@ class _Inference:
         name = getattr(node, "name", v.name)
         if not span.line:
             return span
-        lines = self.ctx.source.splitlines()
+        lines = self._source_lines()
         if span.line - 1 >= len(lines):
             return span
         line = lines[span.line - 1]

@@ -28,6 +28,7 @@ from lark.exceptions import UnexpectedInput, UnexpectedToken
 from lark.lexer import PatternStr
 
 from .. import ir
+from ..ir import IfExp
 from ..diagnostics import Diagnostic
 from . import rules as R
 
@@ -137,7 +138,8 @@ class PpmeLexer(Lexer):
         self.last_real: Tok | None = None
 
     def lex(self, lexer_state, parser_state):
-        ts = lexer_state.text
+        # the driver passes the text itself; lark passes a LexerState holding a TextSlice
+        ts = lexer_state if isinstance(lexer_state, str) else lexer_state.text
         text = ts.text if hasattr(ts, "text") else ts
         pos = ts.start if hasattr(ts, "start") else 0
         end = ts.end if hasattr(ts, "end") else len(text)
@@ -450,7 +452,31 @@ class _Lower(Transformer):
         inner.span = self._cover(c[0], c[2])
         return inner
 
-    def seq(self, c):
+    def expr(self, c):
+        if len(c) == 1:
+            return self._climb(c[0])
+        then, _if, cond, _else, orelse = c
+        then = self._climb(then)
+        cond = self._climb(cond)
+        return self._expr(IfExp(cond, then, orelse, span=self._cover(then, orelse)), cond, then, orelse)
+
+    def seq_first(self, c):
+        x = c[0]
+        return x if type(x) is list else [x]
+
+    def seq_more(self, c):
+        items = c[0]
+        for x in c[1:]:
+            if type(x) is list:
+                items.extend(x)
+            else:
+                items.append(x)
+        return items
+
+    def prefixed(self, c):
+        return list(c)
+
+    def _climb(self, c):
         """Operands, prefix/infix operators and superscripts -> the expression tree.
 
         Shunting-yard with an explicit operator stack (no recursion). Besides precedence it
@@ -598,9 +624,6 @@ class _Lower(Transformer):
         operand = c[1]
         return self._expr(ir.Call("sqrt", (operand,), span=self._cover(c[0], operand)), operand)
 
-    def ifexp(self, c):
-        then, _if, cond, _else, orelse = c
-        return self._expr(ir.IfExp(cond, then, orelse, span=self._cover(then, orelse)), cond, then, orelse)
 
     # ----------------------------------------------------------------- statements
 
@@ -842,8 +865,111 @@ def _get():
         lark = Lark(grammar, **opts)
     terms = {t.name: t for t in lark.terminals}
     lexer = lark.parser.lexer
-    st.update(lark=lark, lower=lower, lexer=lexer, terms=terms)
+    st.update(lark=lark, lower=lower, lexer=lexer, terms=terms, driver=_Driver(lark))
     return st
+
+
+class _SyntaxStop(Exception):
+    """The driver met a token no action accepts (lark's UnexpectedToken, lighter)."""
+
+    def __init__(self, token, expected):
+        super().__init__(token)
+        self.token = token
+        self.expected = expected
+
+
+class _DriverState:
+    """What the lexer sees of the parser: the table and the state stack (as lark's)."""
+
+    __slots__ = ("parse_conf", "state_stack", "value_stack")
+
+    def __init__(self, parse_conf, state_stack, value_stack):
+        self.parse_conf = parse_conf
+        self.state_stack = state_stack
+        self.value_stack = value_stack
+
+
+class _Driver:
+    """A lean LALR(1) loop over lark's parse table and lark's rule callbacks.
+
+    It does what ``lark.parsers.lalr_parser_state.ParserState.feed_token`` does, with
+    the table precompiled (a shift is an int, a reduce a (size, goto symbol, callback)
+    tuple), so that the per-token overhead stays small: the parser is most of the
+    linter's time on a long program.
+    """
+
+    def __init__(self, lark):
+        from lark.parsers.lalr_analysis import Shift
+
+        inner = lark.parser.parser.parser
+        table = inner.parse_table
+        callbacks = inner.callbacks
+        self.raw_states = table.states
+        self.start_states = table.start_states
+        self.end_states = table.end_states
+        rows = {}
+        for state, actions in table.states.items():
+            row = {}
+            for sym, (action, arg) in actions.items():
+                if action is Shift:
+                    row[sym] = arg
+                else:
+                    row[sym] = (len(arg.expansion), arg.origin.name, callbacks[arg])
+            rows[state] = row
+        self.rows = rows
+
+        class _Conf:
+            states = table.states
+
+        self.conf = _Conf
+
+    def parse(self, lexer, text, start):
+        rows = self.rows
+        end_state = self.end_states[start]
+        state_stack = [self.start_states[start]]
+        value_stack: list = []
+        ps = _DriverState(self.conf, state_stack, value_stack)
+        tok = None
+        for tok in lexer.lex(text, ps):
+            typ = tok.type
+            while True:
+                act = rows[state_stack[-1]].get(typ)
+                if act is None:
+                    raise _SyntaxStop(tok, {s for s in self.raw_states[state_stack[-1]] if s.isupper()})
+                if type(act) is int:
+                    state_stack.append(act)
+                    value_stack.append(tok)
+                    break
+                size, origin, cb = act
+                if size:
+                    args = value_stack[-size:]
+                    del value_stack[-size:]
+                    del state_stack[-size:]
+                else:
+                    args = []
+                value_stack.append(cb(args))
+                state_stack.append(rows[state_stack[-1]][origin])
+        if tok is not None and tok.line is not None:
+            end = Tok("$END", "", tok.line, tok.column, tok.end_line, tok.end_column, tok.start_pos, tok.end_pos)
+        else:
+            end = Tok("$END", "", None, None, None, None, None, None)
+        while True:
+            act = rows[state_stack[-1]].get("$END")
+            if act is None:
+                raise _SyntaxStop(end, {s for s in self.raw_states[state_stack[-1]] if s.isupper()})
+            if type(act) is int:  # pragma: no cover - $END is never shifted
+                raise _SyntaxStop(end, set())
+            size, origin, cb = act
+            if size:
+                args = value_stack[-size:]
+                del value_stack[-size:]
+                del state_stack[-size:]
+            else:
+                args = []
+            value_stack.append(cb(args))
+            state_stack.append(rows[state_stack[-1]][origin])
+            if state_stack[-1] == end_state:
+                return value_stack[-1]
 
 
 # names lark gives to terminals, in words for error messages
@@ -937,11 +1063,11 @@ def _run(text: str, line0: int, start: str, is_last: bool):
     lexer.top_level = start == "start"
     lexer.parser_state = None
     try:
-        result = lark.parse(text, start=start)
+        result = st["driver"].parse(lexer, text, start)
         return result, lower.diags, ()
     except _Abort as e:
         return None, lower.diags + [e.diag], _finished_items(lexer)
-    except UnexpectedInput as e:
+    except (_SyntaxStop, UnexpectedInput) as e:
         return None, lower.diags + [_syntax_diag(e, text, line0, lexer, st["terms"], is_last)], _finished_items(lexer)
     except Exception as e:  # a bug in the parser must not become a traceback for the user
         line = line0 + 1
@@ -973,8 +1099,8 @@ def _end_span(line0: int, lexer: PpmeLexer) -> ir.Span:
     return ir.Span(line, col, line, col)
 
 
-def _syntax_diag(e: UnexpectedInput, text, line0, lexer, terms, is_last) -> Diagnostic:
-    if not isinstance(e, UnexpectedToken):  # the lexer reports bad characters itself
+def _syntax_diag(e, text, line0, lexer, terms, is_last) -> Diagnostic:
+    if not isinstance(e, (_SyntaxStop, UnexpectedToken)):  # the lexer reports bad characters itself
         line, col = (e.line or 1), (e.column or 1)
         return R.SyntaxError_(ir.Span(line, col, line, col + 1), message=str(e).split("\n")[0])
     tok = e.token

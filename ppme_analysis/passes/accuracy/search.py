@@ -105,6 +105,8 @@ class Search:
                                                             ranges=self.ranges)
         self.test = test if test is not None else sample(expr, pre, n_test, seed + 1,
                                                          ranges=self.ranges)
+        # the time budget is the search's; sampling (the oracle) is not part of it
+        self.t_search = time.perf_counter()
         self.table: dict[tuple, np.ndarray] = {}
         self.seen: set = set()
         self.expanded: set = set()
@@ -163,7 +165,7 @@ class Search:
         self.table = {e: self.table[e] for e in keep}
 
     def out_of_time(self) -> bool:
-        return time.perf_counter() - self.t0 > self.time_budget
+        return time.perf_counter() - self.t_search > self.time_budget
 
     # -------------------------------------------------------------- moves
 
@@ -235,6 +237,7 @@ class Search:
         self.normal_forms(self.original)
         self.series_at(self.original, (), seconds=2.0)
         first = [self.original, self.simplify(self.original)]
+        last_best = float("inf")
         for it in range(self.iterations):
             todo = [e for e in self.ranked() if e not in self.expanded][:2]
             if it == 0:  # the input itself first: series forms must not crowd it out
@@ -257,6 +260,11 @@ class Search:
                     self.series_at(cand, locs[0][0])
                 self.normal_forms(cand)
             self.prune()
+            best_now = self.mean(self.ranked()[0])
+            # converged: already accurate and the last round found nothing better
+            if best_now < 0.5 and best_now > last_best - 0.01:
+                break
+            last_best = best_now
         self.prune()
         branched = None
         cands = self.ranked()
