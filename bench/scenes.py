@@ -489,11 +489,15 @@ def validate() -> None:
     for _ in range(30):
         m.step()
         r.step()
+    m.step(energy=True)
+    r.step()
+    e_ref = r.epot / len(r.pos)
     a = s["atoms"]
     o = np.argsort(a.local("id"))
     d = a.local("pos")[o] - r.pos
     d -= r.L * np.round(d / r.L)
-    print(f"check LJ   (500 atoms, 30 steps): max |Δpos| = {np.abs(d).max():.1e}")
+    print(f"check LJ   (500 atoms, 31 steps): max |Δpos| = {np.abs(d).max():.1e}, "
+          f"|Δ epot/atom| = {abs(m.energies()[1] - e_ref):.1e}")
     p = dem.Params()
     s = dem.avalanche_scene(p, layers=3, scale=0.3)
     m = dem.Silbert(s, p)

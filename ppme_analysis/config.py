@@ -12,9 +12,13 @@ one is skipped. Keys (kebab-case, snake_case accepted too)::
     exclude = ["generated", "old/*.ppme"]
     show-info = false               # also report info-severity findings
 
+A file can carry its own selection in comment lines of their own, e.g.
+``# ppme-lint: extend-select = A001`` (keys ``select``, ``extend-select``, ``ignore``); they
+apply after the configuration file and before the command line.
+
 Rule selection works like ruff's: selectors are code prefixes (``U``, ``U00``, ``U001``) or
-``ALL``. Sources are layered (the config file, then the command line, then per-file
-ignores); a layer with ``select`` starts over, ``extend-select`` adds, ``ignore`` removes,
+``ALL``. Sources are layered (the config file, the file's own directives, the command line,
+then per-file ignores); a layer with ``select`` starts over, ``extend-select`` adds, ``ignore`` removes,
 and inside one layer the more specific selector wins (ignore wins a tie).
 """
 

@@ -211,7 +211,9 @@ class SimulationBase:
         check_finite(list(self.scene.sets.values()), self.step, self.time, names=self.state)
 
     def step_once(self) -> None:
-        self.advance()
+        # an overflow becomes inf/nan and is reported by check() with step, particle, property
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            self.advance()
         self.step += 1
         self.time += self.dt
         self.check()

@@ -6,7 +6,7 @@ EX = pathlib.Path("/work/main/examples")
 
 @pytest_lsp.fixture(config=ClientServerConfig(server_command=[sys.executable, "-m", "ppme_analysis.lsp.server"]))
 async def client(lsp_client: LanguageClient):
-    await lsp_client.initialize_session(lsp.InitializeParams(capabilities=client_capabilities("neovim")))
+    await lsp_client.initialize_session(lsp.InitializeParams(capabilities=client_capabilities("neovim@v0.9.1")))
     yield
     await lsp_client.shutdown_session()
 

@@ -36,6 +36,9 @@ def test_lj_forces_match_brute_force(half):
         scale = np.abs(f_ref).max()
         np.testing.assert_allclose(atoms.local("f"), f_ref, rtol=0, atol=1e-12 * scale)
         np.testing.assert_allclose(atoms.local("epot"), e_ref, rtol=0, atol=1e-12 * np.abs(e_ref).max())
+        f_with_energy = atoms.local("f").copy()
+        sim.forces(energy=False)  # the fast path gives the same forces
+        np.testing.assert_array_equal(atoms.local("f"), f_with_energy)
         sim.step()
     assert scene.rebuilds > 2
 
@@ -49,7 +52,7 @@ def test_lj_energy_drift_nve():
         sim.step()
     t, e = [], []
     for k in range(1000):
-        sim.step()
+        sim.step(energy=(k % 10 == 0))
         if k % 10 == 0:
             t.append(k)
             e.append(sum(sim.energies()))

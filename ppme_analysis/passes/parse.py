@@ -34,7 +34,7 @@ MAX_ENCODING_DIAGS = 10  # a binary file would otherwise give one diagnostic per
 MAX_NUL_DIAGS = 10
 
 
-def _position(text: str, index: int, line_starts: list[int] | None = None) -> tuple[int, int]:
+def _position(text: str, index: int) -> tuple[int, int]:
     """1-based (line, column in code points) of ``text[index]``."""
     line = text.count("\n", 0, index) + 1
     nl = text.rfind("\n", 0, index)
@@ -50,7 +50,9 @@ def decode_source(data: bytes | str) -> tuple[str, list[Diagnostic]]:
     5 MB gives P007 and the empty text.
     """
     diags: list[Diagnostic] = []
-    size = len(data.encode("utf-8", "surrogatepass")) if isinstance(data, str) and len(data) * 4 > MAX_SOURCE_BYTES else len(data)
+    size = len(data)
+    if isinstance(data, str) and size * 4 > MAX_SOURCE_BYTES:  # a str may be larger in UTF-8
+        size = len(data.encode("utf-8", "surrogatepass"))
     if size > MAX_SOURCE_BYTES:
         diags.append(FileTooLarge(Span(1, 1, 1, 1), size=size, limit=MAX_SOURCE_BYTES))
         return "", diags

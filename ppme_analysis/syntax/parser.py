@@ -1,16 +1,24 @@
 """Source text -> IR (``ppme_analysis.ir``), with a span on every node.
 
-The grammar (``ppme.lark``) is parsed by lark's LALR parser with the IR built by an inline
-transformer: each reduction builds its IR node at once, so no parse tree is kept and no
-step recurses (``"(" * 100000`` or ``"1+" * 200000`` cannot hit Python's recursion limit;
-a depth limit gives a P004 diagnostic instead of a tree too deep for the passes).
+The grammar is ``ppme.lark``; lark builds its LALR(1) table (cached on disk, see
+``_cache_file``) and the per-rule callbacks, which lower straight to IR nodes (an inline
+transformer: no parse tree is kept). Three pieces are ours, for speed and for messages:
 
-Error recovery: a file whose whole parse fails is parsed again item by item (an item starts
-at a line beginning in column 1 and runs to the next one), so one bad item does not hide
-errors in the others. Every diagnostic has an absolute position.
+- ``PpmeLexer``: one master regex per token, contextual keywords decided from the
+  parser state (as lark's contextual lexer does), INDENT/DEDENT, nesting limits; a test
+  checks that it yields exactly the tokens of lark's own lexer on the grammar;
+- ``_Driver``: a lean LALR loop over lark's table and callbacks;
+- expressions: the grammar reads an operand/operator sequence and ``_Lower._climb`` builds
+  the tree by precedence, iteratively.
 
-The built parser is cached (lark ``cache=``) under the user cache directory, so a cold
-``ppme-lint`` does not rebuild the LALR tables.
+Nothing recurses over the input, so ``"(" * 100000`` or ``"1+" * 200000`` cannot hit
+Python's recursion limit; depth and length limits give P004/P016 diagnostics instead of
+trees too deep for the passes or unbounded work.
+
+Error recovery: when a file does not parse, the items finished before the error are kept
+and every later top-level item (a line beginning in column 1 up to the next one) is parsed
+on its own, so one bad item does not hide errors in the others. Every diagnostic has an
+absolute position (1-based line, column in code points, end exclusive).
 """
 
 from __future__ import annotations
@@ -60,6 +68,38 @@ def _misplaced_prefix(op: str, ops) -> str:
         return f"'not' cannot follow '{after}' without parentheses: write a {after} (not b)"
     return f"'{op}' cannot follow '{after}' without parentheses: write {after}({op}a)"
 _REDUCTIONS = ("sum", "mean", "min", "max")
+
+
+def _span_factory():
+    """A faster ``ir.Span(line, col, end_line, end_col)``: the frozen dataclass's
+    ``__init__`` costs more than the rest of building a node, and the parser makes one
+    span per node. Writes the slots directly; falls back to the constructor if Span
+    changes shape (checked here, on an example)."""
+    try:
+        slots = ir.Span.__dict__
+        set_line, set_col, set_end_line, set_end_col = (
+            slots[f].__set__ for f in ("line", "col", "end_line", "end_col")
+        )
+        new = object.__new__
+        cls = ir.Span
+
+        def make(line, col, end_line, end_col):
+            sp = new(cls)
+            set_line(sp, line)
+            set_col(sp, col)
+            set_end_line(sp, end_line)
+            set_end_col(sp, end_col)
+            return sp
+
+        probe = make(1, 2, 3, 4)
+        if probe == ir.Span(1, 2, 3, 4) and hash(probe) == hash(ir.Span(1, 2, 3, 4)) and repr(probe) == repr(ir.Span(1, 2, 3, 4)):
+            return make
+    except Exception:  # pragma: no cover - a different Span: use it as it is
+        pass
+    return ir.Span  # pragma: no cover
+
+
+_mkspan = _span_factory()
 
 
 class _Abort(Exception):
@@ -293,7 +333,7 @@ class _Lower(Transformer):
     # ----------------------------------------------------------------- span helpers
 
     def _tspan(self, t: Tok) -> ir.Span:
-        return ir.Span(t.line, t.column, t.end_line, t.end_column)
+        return _mkspan(t.line, t.column, t.end_line, t.end_column)
 
     def _start(self, x):
         if isinstance(x, Tok):
@@ -310,9 +350,22 @@ class _Lower(Transformer):
         return x.span.end_line, x.span.end_col
 
     def _cover(self, first, last) -> ir.Span:
-        a = self._start(first)
-        b = self._end(last)
-        return ir.Span(a[0], a[1], b[0], b[1])
+        # the span from the start of one child (a token, node or tuple of nodes) to the end
+        # of another; written out because it runs once per node
+        if type(first) is Tok:
+            line, col = first.line, first.column
+        elif type(first) is tuple:
+            line, col = self._start(first)
+        else:
+            sp = first.span
+            line, col = sp.line, sp.col
+        if type(last) is Tok:
+            return _mkspan(line, col, last.end_line, last.end_column)
+        if type(last) is tuple:
+            end_line, end_col = self._end(last)
+            return _mkspan(line, col, end_line, end_col)
+        sp = last.span
+        return _mkspan(line, col, sp.end_line, sp.end_col)
 
     def _last(self, children):
         """The last child that is real source text (not a placeholder, newline or dedent)."""
@@ -1041,14 +1094,6 @@ def _describe(tok) -> str:
     if typ == "STRING":
         return f"string {v}"
     return f"'{v}'"
-
-
-class _ItemResult:
-    __slots__ = ("decls", "diags")
-
-    def __init__(self, decls, diags):
-        self.decls = decls
-        self.diags = diags
 
 
 def _run(text: str, line0: int, start: str, is_last: bool):

@@ -35,13 +35,16 @@ def make_scene(cells: int = 20, rho: float = 0.8442, T0: float = 3.0, rc: float 
 
 
 @njit(cache=True)
-def lj_forces(pos, f, epot, n, n_total, start, index, rc2, ecut, half):
-    """Forces and per-atom potential energy (half list: Newton's third law on the pair)."""
+def lj_forces(pos, f, epot, n, n_total, start, index, rc2, ecut, half, energy):
+    """Forces, and per-atom potential energy when ``energy`` (half list: Newton's third law
+    on the pair). epot is read only by the observables, so like LAMMPS (eflag) it is
+    computed only on the steps that output it: 15 % of the kernel's time otherwise."""
     for i in range(n_total):
         f[i, 0] = 0.0
         f[i, 1] = 0.0
         f[i, 2] = 0.0
-        epot[i] = 0.0
+        if energy:
+            epot[i] = 0.0
     for i in range(n):
         xi = pos[i, 0]
         yi = pos[i, 1]
@@ -60,21 +63,24 @@ def lj_forces(pos, f, epot, n, n_total, start, index, rc2, ecut, half):
                 sr2 = 1.0 / r2
                 sr6 = sr2 * sr2 * sr2
                 fpair = 24.0 * (2.0 * sr6 * sr6 - sr6) * sr2
-                e = 0.5 * (4.0 * (sr6 * sr6 - sr6) - ecut)
                 fx += fpair * dx
                 fy += fpair * dy
                 fz += fpair * dz
-                ei += e
                 if half:
                     # a ghost slot is scratch (see neighbours.py): writing it is harmless
                     f[j, 0] -= fpair * dx
                     f[j, 1] -= fpair * dy
                     f[j, 2] -= fpair * dz
-                    epot[j] += e
+                if energy:
+                    e = 0.5 * (4.0 * (sr6 * sr6 - sr6) - ecut)
+                    ei += e
+                    if half:
+                        epot[j] += e
         f[i, 0] += fx
         f[i, 1] += fy
         f[i, 2] += fz
-        epot[i] += ei
+        if energy:
+            epot[i] += ei
 
 
 class LennardJones:
@@ -87,29 +93,30 @@ class LennardJones:
         self.vv = VelocityVerlet()
         self.step_no = 0
 
-    def forces(self) -> None:
+    def forces(self, energy: bool = True) -> None:
         atoms = self.scene.sets["atoms"]
         nl = self.scene.lists["nb"]
         b = nl.block("atoms", "atoms")
         lj_forces(atoms["pos"], atoms["f"], atoms["epot"], atoms.n_local, atoms.n_total,
-                  b.start, b.index, self.rc2, self.ecut, b.half)
+                  b.start, b.index, self.rc2, self.ecut, b.half, energy)
 
-    def step(self) -> None:
+    def step(self, energy: bool = False) -> None:
+        """One velocity-Verlet step; ``energy`` also computes epot (for ``energies()``)."""
         atoms = self.scene.sets["atoms"]
         if not self.vv.primed:
-            self.forces()
+            self.forces(energy)
             self.vv.primed = True
         n = atoms.n_local
         self.vv.half_kick(atoms["v"], atoms["f"], self.dt, n, 1.0 / self.m)
         self.vv.drift(atoms["pos"], atoms["v"], self.dt, n)
         if not self.scene.maybe_rebuild():
             self.scene.update_ghosts("atoms", ("pos",))
-        self.forces()
+        self.forces(energy)
         self.vv.half_kick(atoms["v"], atoms["f"], self.dt, atoms.n_local, 1.0 / self.m)
         self.step_no += 1
 
     def energies(self) -> tuple[float, float]:
-        """(kinetic, potential) per atom."""
+        """(kinetic, potential) per atom (potential as of the last step(energy=True))."""
         atoms = self.scene.sets["atoms"]
         n = atoms.n_local
         v = atoms.local("v")

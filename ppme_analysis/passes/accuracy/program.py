@@ -325,7 +325,8 @@ def analyse(ctx, sites, threshold=2.0, budget=None, options=None, measure=False,
             continue
         if float(bits(quick.values(site.tree), quick.truth).mean()) <= threshold:
             continue
-        s = Search(site.tree, None, ranges=ranges, **options)
+        # a branch threshold on a dimensional input would need a unit: no regimes there
+        s = Search(site.tree, None, ranges=ranges, regimes=not site.dims, **options)
         r = s.run()
         # in a program the cheaper of two nearly equal rewrites is the better one
         r = _within(r, budget, allow_if=not site.dims)
@@ -396,8 +397,8 @@ def check_sites(ctx, sites) -> None:
     from . import AccuracyLoss
 
     cfg = ctx.config.get("accuracy", {}) if isinstance(ctx.config, dict) else {}
-    options = {"n_train": 128, "n_test": 256, "iterations": 2,
-               "time_budget": float(cfg.get("time", 2.0))}
+    options = {"n_train": 128, "n_test": 256, "iterations": 3,
+               "time_budget": float(cfg.get("time", 3.0))}
     found = []
     for site, r, ranges in analyse(ctx, sites, float(cfg.get("threshold", 2.0)),
                                    cfg.get("budget"), options):

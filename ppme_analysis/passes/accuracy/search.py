@@ -91,7 +91,8 @@ class Result:
 
 class Search:
     def __init__(self, expr, pre=None, *, seed=0, n_train=256, n_test=1024, iterations=4,
-                 time_budget=8.0, rules=None, sites=4, train=None, test=None, ranges=None):
+                 time_budget=8.0, rules=None, sites=4, train=None, test=None, ranges=None,
+                 regimes=True):
         self.t0 = time.perf_counter()
         self.original = expr
         self.pre = pre
@@ -101,6 +102,7 @@ class Search:
         self.index = by_root(self.rules)
         self.simplify = Simplifier(self.rules)
         self.iterations, self.time_budget, self.n_sites = iterations, time_budget, sites
+        self.use_regimes = regimes
         self.train = train if train is not None else sample(expr, pre, n_train, seed,
                                                             ranges=self.ranges)
         self.test = test if test is not None else sample(expr, pre, n_test, seed + 1,
@@ -169,19 +171,46 @@ class Search:
 
     # -------------------------------------------------------------- moves
 
-    def rewrites(self, sub) -> list:
+    def rewrites(self, sub, with_paths=False) -> list:
         out = []
         for path, t in subterms(sub):
             if t[0] in ("num", "var", "const"):
                 continue
             for _name, r in apply_at_root(t, self.index):
-                out.append(replace_at(sub, path, r))
+                out.append((replace_at(sub, path, r), path) if with_paths else
+                           replace_at(sub, path, r))
         return out
+
+    def chain(self, cand, site, sub, path):
+        """Second rules applied where the first one acted and at its ancestors: two-step
+        rewrites whose first step alone does not help (distribute, then expand expm1)."""
+        best = None
+        for k in range(len(path), -1, -1):
+            p = path[:k]
+            t = at(sub, p)
+            for _name, r in apply_at_root(t, self.index):
+                full = replace_at(cand, site, replace_at(sub, p, r))
+                self.add_simplified(full)
+                err = self.table.get(self.simplify(full))
+                if err is not None and (best is None or err.mean() < best[0]):
+                    best = (float(err.mean()), full)
+        return best
 
     def expand_site(self, cand, path):
         sub = at(cand, path)
-        first = self.rewrites(sub)
+        first_p = self.rewrites(sub, with_paths=True)
+        first = [s for s, _ in first_p]
         scored = []
+        chained = []
+        for s, p in first_p:
+            if self.out_of_time():
+                break
+            c = self.chain(cand, path, s, p)
+            if c is not None:
+                chained.append(c)
+        chained.sort(key=lambda t: t[0])
+        for _, full in chained[:2]:
+            self.normal_forms(self.simplify(full))
         for s in first:
             full = replace_at(cand, path, s)
             self.add_simplified(full)
@@ -235,7 +264,6 @@ class Search:
         self.add(self.original)
         self.add_simplified(self.original)
         self.normal_forms(self.original)
-        self.series_at(self.original, (), seconds=2.0)
         first = [self.original, self.simplify(self.original)]
         last_best = float("inf")
         for it in range(self.iterations):
@@ -256,6 +284,8 @@ class Search:
                     if self.out_of_time():
                         break
                     self.expand_site(cand, path)
+                if cand == self.original:  # series of the whole input, once
+                    self.series_at(cand, (), seconds=min(2.0, self.time_budget / 4))
                 if locs and locs[0][0] != ():
                     self.series_at(cand, locs[0][0])
                 self.normal_forms(cand)
@@ -268,7 +298,7 @@ class Search:
         self.prune()
         branched = None
         cands = self.ranked()
-        if len(cands) > 1 and self.mean(cands[0]) > 0.05:
+        if self.use_regimes and len(cands) > 1 and self.mean(cands[0]) > 0.05:
             errs = np.stack([self.table[e] for e in cands])
             try:
                 branched = regimes_mod.infer(cands, errs, self.train, self.original)
