@@ -10,7 +10,9 @@ Per benchmark: mean bits of error of the original, of our rewrite and of the ben
 best `:alt` target, all on the same fresh test points (1024, uniform over the bit
 patterns allowed by the precondition, never used for the search), and the seconds taken;
 then the means and the median time. The machine's load average is printed too: the
-figures are wall-clock seconds on a shared 2-core machine.
+figures are wall-clock seconds on a shared 2-core machine, and the process's CPU seconds
+(what the run takes on an idle machine; the search's own budget is in CPU seconds, so its
+result does not depend on the load).
 """
 
 from __future__ import annotations
@@ -85,7 +87,8 @@ def main(argv=None):
     if args.only:
         cores = [(f, c) for f, c in cores if any(o in c.name for o in args.only)]
     rows = []
-    hdr = f"{'benchmark':34s} {'orig':>7s} {'ours':>7s} {'target':>7s} {'secs':>6s}"
+    hdr = (f"{'benchmark':34s} {'orig':>7s} {'ours':>7s} {'target':>7s} {'secs':>6s} "
+           f"{'cpu s':>6s}")
     if args.measure:
         hdr += f" {'ns before':>9s} {'ns after':>9s}"
     print(hdr)
@@ -93,11 +96,13 @@ def main(argv=None):
         r, target, secs = run_one(core, args)
         row = {"file": fname, "name": core.name, "bits_before": r.bits_before,
                "bits_after": r.bits_after, "target": target, "seconds": secs,
+               "cpu_seconds": r.cpu_seconds,
                "rewritten": ex.to_source(r.best), "ns_before": r.ns_before,
                "ns_after": r.ns_after}
         rows.append(row)
         line = (f"{core.name[:34]:34s} {r.bits_before:7.2f} {r.bits_after:7.2f} "
-                f"{target if target is not None else float('nan'):7.2f} {secs:6.1f}")
+                f"{target if target is not None else float('nan'):7.2f} {secs:6.1f} "
+                f"{r.cpu_seconds:6.1f}")
         if args.measure:
             line += f" {r.ns_before:9.1f} {r.ns_after:9.1f}"
         print(line, flush=True)
@@ -105,8 +110,11 @@ def main(argv=None):
         mean = lambda k: statistics.mean(r[k] for r in rows)
         tg = [r["target"] for r in rows if r["target"] is not None]
         print(f"{'mean':34s} {mean('bits_before'):7.2f} {mean('bits_after'):7.2f} "
-              f"{statistics.mean(tg) if tg else float('nan'):7.2f} {mean('seconds'):6.1f}")
-        print(f"median seconds per benchmark: {statistics.median(r['seconds'] for r in rows):.1f}")
+              f"{statistics.mean(tg) if tg else float('nan'):7.2f} {mean('seconds'):6.1f} "
+              f"{mean('cpu_seconds'):6.1f}")
+        print(f"median seconds per benchmark: wall "
+              f"{statistics.median(r['seconds'] for r in rows):.1f}, CPU "
+              f"{statistics.median(r['cpu_seconds'] for r in rows):.1f}")
         worse = [r["name"] for r in rows if r["bits_after"] > r["bits_before"] + 1e-9]
         print(f"worse than the original: {worse or 'none'}")
         print(f"(targets: mean over the {len(tg)} benchmarks with a usable :alt)")

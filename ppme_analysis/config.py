@@ -133,16 +133,21 @@ def parse_lint_table(table: dict, where: str = "[tool.ppme.lint]") -> LintConfig
 
 def load_pyproject(path: Path) -> LintConfig | None:
     """The ``[tool.ppme.lint]`` of one pyproject.toml, None when it has none."""
-    import tomllib  # only when a pyproject.toml is found: keeps cold start small
-
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+            raw = fh.read()
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    tool = data.get("tool", {}).get("ppme")
+    if b"ppme" not in raw:
+        return None  # no [tool.ppme...] table can be in it: skip the TOML parser (cold start)
+    import tomllib
+
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    tool = data.get("tool")
+    tool = tool.get("ppme") if isinstance(tool, dict) else None
     if not isinstance(tool, dict) or "lint" not in tool:
         return None
     cfg = parse_lint_table(tool["lint"], f"{path}: [tool.ppme.lint]")

@@ -125,12 +125,11 @@ class Dim:
         return r
 
     def __pow__(self, n) -> "Dim":
-        n = _frac(n)
-        key = (self, n)
-        r = _POW.get(key)
+        r = _POW.get((self, n))  # an int n hashes fast; Fraction(2) finds the same entry
         if r is None:
-            r = Dim(tuple(a * n for a in self.exps), _scale_pow(self.scale, n))
-            _POW[key] = r
+            f = _frac(n)
+            r = Dim(tuple(a * f for a in self.exps), _scale_pow(self.scale, f))
+            _POW[(self, n)] = r
         return r
 
     def inverse(self) -> "Dim":

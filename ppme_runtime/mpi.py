@@ -225,6 +225,11 @@ def _alltoallv(comm, blocks: list[np.ndarray], ncols: int, counts=None):
     return recv, rcount
 
 
+def _rows_where(table_block, mask):
+    idi, idj, vals = table_block
+    return idi[mask], idj[mask], vals[mask]
+
+
 # ---------------------------------------------------------------------- the exchange
 class _GhostPlan:
     """Who gets which of my particles as ghosts, and how many ghosts I get from whom."""
@@ -367,6 +372,10 @@ class MPIExchange:
         return tables
 
     def _migrate_once(self, scene, tables: dict) -> dict:
+        # a table may hold copies of rows another rank owns (see _migrate_tables): drop
+        # them, the owner sends fresh copies where they are needed
+        tables = {cname: {key: _rows_where(t, scene.sets[key[0]].slot_of_ids(t[0]) >= 0)
+                          for key, t in table.items()} for cname, table in tables.items()}
         leaving: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for ps in scene.sets.values():
             if ps.grid_shape is not None:
@@ -392,7 +401,10 @@ class MPIExchange:
         return self._migrate_tables(scene, tables, leaving)
 
     def _migrate_tables(self, scene, tables: dict, leaving: dict) -> dict:
-        """Contact rows follow their first particle (the owned side of the pair)."""
+        """Contact rows follow their first particle i (the owned side of the pair). A row of
+        a same-set block is also copied to every rank that gets i as a ghost: in a half
+        list a pair that straddles a cut is listed from both sides, so the owner of j may
+        need the state of (i, j) seen from the other side (``ContactState.remap``)."""
         out = {}
         for cname in sorted(scene.contacts):
             cs = scene.contacts[cname]
@@ -416,11 +428,33 @@ class MPIExchange:
                 recv, _ = _alltoallv(self.comm, blocks, 2 + comps)
                 self.contacts_migrated += int((dest != self.rank).sum())
                 keep = np.concatenate([rows[dest == self.rank], recv])
+                if key[0] == key[1] and self.size > 1:
+                    keep = np.concatenate([keep, self._copy_to_ghost_ranks(scene, key[0], keep)])
                 new_table[key] = (np.ascontiguousarray(keep[:, 0]).view(np.int64).copy(),
                                   np.ascontiguousarray(keep[:, 1]).view(np.int64).copy(),
                                   keep[:, 2:].astype(cs.dtype))
             out[cname] = new_table
         return out
+
+    def _copy_to_ghost_ranks(self, scene, set_name: str, rows: np.ndarray) -> np.ndarray:
+        """Send each row (whose first particle I now own) to the ranks whose box widened by
+        the ghost margin holds an image of that particle; returns the copies I receive."""
+        ps = scene.sets[set_name]
+        ids = np.ascontiguousarray(rows[:, 0]).view(np.int64)
+        slots = ps.slot_of_ids(ids)
+        pos = ps.arrays["pos"][np.maximum(slots, 0)]
+        margin = scene.margin
+        send = np.zeros((self.size, rows.shape[0]), bool)
+        for r in range(self.size):
+            if r == self.rank:
+                continue
+            lo, hi = self.decomp.box(r)
+            for s in self.shifts:
+                x = pos + s
+                send[r] |= np.all((x >= lo - margin) & (x < hi + margin), axis=1)
+        send &= slots >= 0
+        recv, _ = _alltoallv(self.comm, [rows[send[r]] for r in range(self.size)], rows.shape[1])
+        return recv
 
     # ------------------------------------------------------------------ load balance
     def measure_imbalance(self, scene) -> float:
@@ -500,13 +534,15 @@ class MPIGridStencil:
                     c[a] %= decomp.dims[a]
                 pair.append(decomp.rank_of(c))
             self.neighbours.append(pair)
-        self.halo_bytes = 0
+        self.halo_bytes = 0  # bytes this rank sent in halo exchanges
+        self.exchanges = 0
 
     def _halo(self, u: np.ndarray) -> np.ndarray:
         s = self.lshape3
         p = self.pad
         P = np.zeros(tuple(s + 2 * p))
         P[p[0]:p[0] + s[0], p[1]:p[1] + s[1], p[2]:p[2] + s[2]] = u[:self.n].reshape(tuple(s))
+        self.exchanges += 1
         for a in range(self.dim):
             lo_nb, hi_nb = self.neighbours[a]
             first = [slice(None)] * 3

@@ -39,6 +39,10 @@ VARIANTS = {
         ("box([8.4, 8.4] x [0.06, 2.94] x [0.12, 3.12] [m], 2 R)",
          "box([{X}, {X}] x [0.06, 0.54] x [0.12, 1.08] [m], 2 R)"),
     ], {"X": 2.4, "GX": 1.08}),
+    # the bench's sizes: 36 x 25 x 12 = 10,800 grains (the paper's block with 12 layers)
+    "dem_avalanche_full": ("dem_avalanche.ppme", [
+        ("box([0.12, 4.32] x [0.06, 2.94] x [0.12, 1.32] [m], 2 R)",
+         "box([0.12, 4.32] x [0.06, 2.94] x [0.12, {Z}] [m], 2 R)")], {"Z": 1.44}),
 }
 
 
@@ -131,6 +135,7 @@ def main(argv=None) -> int:
         Path(f"{a.pidfile}.{rank}").write_text(str(os.getpid()))
     error = ""
     t0 = time.perf_counter()
+    c0 = time.process_time()
     try:
         if a.timing:
             sim.run(a.steps)
@@ -148,6 +153,7 @@ def main(argv=None) -> int:
     except FloatingPointError as e:  # NonFiniteError: the same on every rank
         error = str(e)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     if a.nan_at is not None:
         Path(f"{a.out}.err.{rank}").write_text(error)
     ps = sim.scene.sets[mobile]
@@ -157,6 +163,13 @@ def main(argv=None) -> int:
     stats = {k: int(getattr(ex, k, 0)) for k in ("ghost_bytes", "full_ghost_bytes", "migrated",
                                                   "contacts_migrated", "rebalances")}
     stats["rebuilds"] = sim.scene.rebuilds
+    stats["cpu"] = cpu
+    # grid sets: the halo traffic of the stencils (one field per exchange)
+    from ppme_runtime.mpi import MPIGridStencil
+
+    grids = [op for op in dict.values(sim.ops) if isinstance(op, MPIGridStencil)]
+    stats["halo_bytes"] = int(sum(op.halo_bytes for op in grids))
+    stats["halo_exchanges"] = int(sum(op.exchanges for op in grids))
     stats["n_local"] = n
     if comm is not None:
         gathered = comm.gather(final, root=0)

@@ -163,21 +163,38 @@ def test_dem_contact_across_the_rank_boundary_keeps_its_displacement(dem):
     contacts that straddle the cut, and contacts whose grain migrated while touching, keep
     their tangential displacement (neither reset nor counted twice)."""
     one, two = dem
-    a, b = one["contacts"], two["contacts"]
 
-    def by_key(c):
+    def canonical(c):
+        # a half list keeps a pair in either orientation, u_t(j, i) = -u_t(i, j); a pair
+        # that straddles the cut is kept by both ranks (each computes it for its own grain)
+        c = c.copy()
+        swap = (c[:, 3] == 0) & (c[:, 1] > c[:, 2])
+        c[swap, 1], c[swap, 2] = c[swap, 2], c[swap, 1].copy()
+        c[swap, 4:7] *= -1
         return c[np.lexsort((c[:, 3], c[:, 2], c[:, 1], c[:, 0]))]
 
-    a, b = by_key(a), by_key(b)
-    assert a.shape == b.shape  # no contact lost or duplicated at any step
-    np.testing.assert_array_equal(a[:, :4], b[:, :4])
+    a, b = canonical(one["contacts"]), canonical(two["contacts"])
     scale = np.abs(a[:, 4:7]).max()
     assert scale > 1e-4
-    np.testing.assert_allclose(b[:, 4:7], a[:, 4:7], rtol=0, atol=1e-10 * scale)
+
+    def unique(c):
+        # both sides of a pair listed twice hold the same state; keep one
+        same_key = np.all(c[1:, :4] == c[:-1, :4], axis=1)
+        np.testing.assert_allclose(c[1:][same_key, 4:7], c[:-1][same_key, 4:7], rtol=0,
+                                   atol=1e-10 * scale)
+        return c[np.concatenate([[True], ~same_key])], int(same_key.sum())
+
+    # on one rank only pairs across the periodic seam are listed from both sides
+    a_unique, a_twice = unique(a)
+    b_unique, b_twice = unique(b)
+    assert b_twice > a_twice + 100  # pairs straddling the cut, seen from both ranks
+    assert a_unique.shape == b_unique.shape  # no contact lost or created at any step
+    np.testing.assert_array_equal(a_unique[:, :4], b_unique[:, :4])
+    np.testing.assert_allclose(b_unique[:, 4:7], a_unique[:, 4:7], rtol=0, atol=1e-10 * scale)
     # which of these contacts straddled the boundary, or moved with a migrating grain
     ids = one["final_id"]
     owners = two["owners"]  # rank of each grain (ordered by id) at each step
-    grain = b[b[:, 3] == 0]
+    grain = b_unique[b_unique[:, 3] == 0]
     step = grain[:, 0].astype(int)
     col_i = np.searchsorted(ids, grain[:, 1].astype(int))
     col_j = np.searchsorted(ids, grain[:, 2].astype(int))
@@ -192,6 +209,8 @@ def test_dem_contact_across_the_rank_boundary_keeps_its_displacement(dem):
             zip(grain[:, 0], grain[:, 1], grain[:, 2], grain[:, 4:7])}
     for s, i, j in grain[migrated][:, :3].astype(int):
         assert (s - 1, i, j) in prev and np.linalg.norm(prev[(s - 1, i, j)]) > 0
+    # ...and rows did travel between the ranks
+    assert sum(r["contacts_migrated"] for r in two["stats"]["ranks"]) > 5
 
 
 @needs_mpi

@@ -452,6 +452,30 @@ def test_two_bad_items_give_two_diagnostics_and_good_items_are_kept():
     assert [d.name for d in ctx.program.decls] == ["ok"]
 
 
+def test_several_errors_inside_one_block_are_all_reported():
+    src = (
+        "timeloop step dt for 10:\n"
+        "    foreach p in c:\n"
+        "        let x = = 1\n"       # 3: the parse of the item stops here
+        "        let y = 2\n"
+        "        let z = * 3\n"       # 5: same loop, later statement
+        "        if x:\n"
+        "            p.U = 1 +\n"     # 7: inside a nested block
+        "        else:\n"
+        "            p.U = 2\n"
+        "    every 10 steps:\n"
+        '        print c (U) to "a" "b"\n'  # 11: a later statement of the item
+        "    euler c:\n"
+        "        ∂U/∂t = -U\n"
+    )
+    assert codes(src) == [("P001", 3, 17), ("P001", 5, 17), ("P001", 7, 22), ("P001", 11, 28)]
+
+
+def test_bad_dedent_then_more_errors():
+    src = "init:\n    foreach p in c:\n        p.U = 1\n      p.U = 2\n    let a = ]\n"
+    assert codes(src) == [("P009", 4, 7), ("P001", 5, 13)]
+
+
 def test_error_inside_a_block_is_positioned_absolutely():
     src = "param a = 1\n\ninit:\n    let b = 1\n    let c = * 2\n"
     assert codes(src) == [("P001", 5, 13)]

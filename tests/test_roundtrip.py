@@ -133,3 +133,20 @@ def test_deep_expression_prints_without_recursion():
         e = ir.BinOp("+", ir.Num(1), e)
     text = expr_to_source(e)
     assert text.count("(") == 4999 and text.endswith("x" + ")" * 4999)
+
+
+def test_strategies_cover_every_node_kind():
+    """Other tests reuse tests/strategies.py for 'any program': it must produce every kind
+    of IR node (found by walking generated programs)."""
+    seen: set[type] = set()
+
+    # derandomized: a fixed set of examples, so the coverage found does not vary by run
+    @settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+    @given(programs())
+    def collect(program):
+        seen.update(type(n) for n in program.walk())
+
+    collect()
+    abstract = {ir.Node, ir.Expr, ir.Stmt, ir.Decl}
+    kinds = {c for c in vars(ir).values() if isinstance(c, type) and issubclass(c, ir.Node) and c not in abstract}
+    assert kinds - seen == set()

@@ -401,7 +401,7 @@ def t_mul(a, b, sign: int = 1):
 
 def t_pow(a, n: Fraction):
     if a.__class__ is Dim:
-        return a if n == 1 else a**n
+        return a**n
     if a is ERR or a is ANY:
         return a
     return _make(a.dim**n, {v: c * n for v, c in a.vars})
@@ -1384,9 +1384,12 @@ class _Inference:
         return DIMENSIONLESS  # and, or
 
     def _power(self, n, base, exponent, a, b):
-        self.checks.append(Check("U005", exponent, b, DIMENSIONLESS, hint=False))
+        if b is not DIMENSIONLESS:
+            self.checks.append(Check("U005", exponent, b, DIMENSIONLESS, hint=False))
         k = self._constant(exponent)
         if k is not None:
+            if k.denominator == 1:
+                k = k.numerator  # ints hash and multiply faster than Fractions
             return t_pow(a, k)
         self.checks.append(Check("U006", exponent, a, DIMENSIONLESS, b_node=base, hint=False))
         return DIMENSIONLESS
@@ -1448,7 +1451,8 @@ class _Inference:
             return ERR
         if rule == "dimensionless":
             for a, node in zip(args, n.args):
-                self.checks.append(Check("U004", node, a, DIMENSIONLESS, args={"func": func}, hint=False))
+                if a is not DIMENSIONLESS:
+                    self.checks.append(Check("U004", node, a, DIMENSIONLESS, args={"func": func}, hint=False))
             return DIMENSIONLESS
         if rule == "root2" or rule == "root3":
             if not args:
@@ -1463,7 +1467,7 @@ class _Inference:
                     continue
                 if first is None:
                     first = (a, node)
-                else:
+                elif a is not first[0] or a.__class__ is not Dim:
                     self.checks.append(Check("U001", node, a, first[0], b_node=first[1]))
             if first is not None:
                 for node in zeros:

@@ -1218,6 +1218,10 @@ def _parse_locked(text: str):
     if resume == len(pieces) - 1 and len(all_decls) == len(finished):
         # the error is in the last item, which the whole parse read from a fresh item
         # start just as a parse of the item alone would: its diagnostics are final
+        a, b = pieces[resume]
+        if diags and lines[a].split(":")[0].split(" ")[0] in ("init", "timeloop"):
+            diags = diags + _more_block_errors(lines, a + 1, b, diags[-1].span.line)
+            diags.sort(key=Diagnostic.sort_key)
         prog = ir.Program(tuple(all_decls), span=_program_span(text))
         prog.ann["parse_errors"] = sum(1 for d in diags if d.severity == "error")
         return prog, diags
@@ -1231,9 +1235,56 @@ def _parse_locked(text: str):
         all_diags.extend(diags)
         if decls:
             all_decls.extend(decls)
+        elif diags and chunk_lines[0].split(":")[0].split(" ")[0] in ("init", "timeloop"):
+            all_diags.extend(_more_block_errors(lines, a + 1, b, diags[-1].span.line))
+    all_diags.sort(key=Diagnostic.sort_key)
     prog = ir.Program(tuple(all_decls), span=_program_span(text))
     prog.ann["parse_errors"] = sum(1 for d in all_diags if d.severity == "error")
     return prog, all_diags
+
+
+def _indent_of(line: str) -> int | None:
+    """Indentation in columns (tab = 8), None for a blank or comment-only line."""
+    body = line.lstrip(" \t")
+    if not body.strip(" \t\f\r") or body.startswith("#"):
+        return None
+    head = line[: len(line) - len(body)]
+    return head.count(" ") + 8 * head.count("\t")
+
+
+def _more_block_errors(lines: list[str], a: int, b: int, error_line: int) -> list[Diagnostic]:
+    """More errors in a block that failed to parse: lines[a:b] are its body, and the
+    parse stopped at ``error_line``. Each statement after the one holding the error is
+    parsed on its own (inside a stand-in ``init:`` header on the line before it), and the
+    statement holding the error is searched the same way, level by level."""
+    out: list[Diagnostic] = []
+    work = [(a, b, error_line)]
+    while work:
+        a, b, error_line = work.pop()
+        indents = [(i, _indent_of(lines[i])) for i in range(a, b)]
+        indents = [(i, n) for i, n in indents if n is not None]
+        if not indents:
+            continue
+        level = indents[0][1]
+        # statement starts: lines at the block's indentation (elif/else continue an if)
+        starts = [
+            i for i, n in indents
+            if n == level and not lines[i].lstrip(" \t").startswith(("elif", "else"))
+        ]
+        if not starts or level == 0:
+            continue
+        bounds = list(zip(starts, starts[1:] + [b]))
+        for s_a, s_b in bounds:
+            if s_b <= error_line - 1:
+                continue  # before the error: parsed fine
+            if s_a <= error_line - 1 < s_b:
+                # the statement with the error: look inside its block, after its first line
+                work.append((s_a + 1, s_b, error_line))
+                continue
+            text = "init:\n" + "\n".join(lines[s_a:s_b]) + "\n"
+            _decls, diags, _ = _run(text, s_a - 1, "start", False)
+            out.extend(d for d in diags if d.span.line > s_a)  # never the stand-in header
+    return out
 
 
 def _program_span(text: str) -> ir.Span:

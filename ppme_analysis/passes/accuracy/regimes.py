@@ -83,7 +83,7 @@ def infer(cands: list, errs: np.ndarray, samples, truth_expr, penalty_bits: floa
     start = 0
     for c, end in segs:
         piece = cands[c]
-        if depth > 1 and end - start >= 24:
+        if depth > 1 and end - start >= 32:
             inner = infer(cands, errs, samples, truth_expr, penalty_bits, max_segments,
                           depth - 1, order[start:end])
             if inner is not None:

@@ -59,6 +59,7 @@ class Result:
     ns_before: float | None = None
     ns_after: float | None = None
     notes: list[str] = field(default_factory=list)
+    cpu_seconds: float = 0.0
 
     def to_json(self) -> dict:
         from .sampling import describe_ranges
@@ -80,6 +81,7 @@ class Result:
             "samples": {"train": self.n_train, "test": self.n_test,
                         "dropped_invalid": self.dropped},
             "seconds": round(self.seconds, 3),
+            "cpu_seconds": round(self.cpu_seconds, 3),
         }
         if self.ns_before is not None:
             d["ns_before"] = round(self.ns_before, 2)
@@ -94,6 +96,7 @@ class Search:
                  time_budget=8.0, rules=None, sites=4, train=None, test=None, ranges=None,
                  regimes=True):
         self.t0 = time.perf_counter()
+        self.c0 = time.process_time()
         self.original = expr
         self.pre = pre
         self.names = free_vars(expr)
@@ -108,7 +111,8 @@ class Search:
         self.test = test if test is not None else sample(expr, pre, n_test, seed + 1,
                                                          ranges=self.ranges)
         # the time budget is the search's; sampling (the oracle) is not part of it
-        self.t_search = time.perf_counter()
+        # measured in CPU time: the search does the same work on a loaded machine
+        self.t_search = time.process_time()
         self.table: dict[tuple, np.ndarray] = {}
         self.seen: set = set()
         self.expanded: set = set()
@@ -167,7 +171,7 @@ class Search:
         self.table = {e: self.table[e] for e in keep}
 
     def out_of_time(self) -> bool:
-        return time.perf_counter() - self.t_search > self.time_budget
+        return time.process_time() - self.t_search > self.time_budget
 
     # -------------------------------------------------------------- moves
 
@@ -237,20 +241,20 @@ class Search:
         sub = at(cand, path)
         if self.sympy_seconds > self.time_budget * 0.5:
             return
-        t = time.perf_counter()
+        t = time.process_time()
         for v in free_vars(sub):
             for where in ("0", "inf", "-inf"):
                 for s in series_forms(sub, v, where, seconds=seconds):
                     self.add_simplified(replace_at(cand, path, s))
-        self.sympy_seconds += time.perf_counter() - t
+        self.sympy_seconds += time.process_time() - t
 
     def normal_forms(self, cand):
         if self.sympy_seconds > self.time_budget * 0.35:
             return
-        t = time.perf_counter()
+        t = time.process_time()
         for f in rational_forms(cand):
             self.add_simplified(f)
-        self.sympy_seconds += time.perf_counter() - t
+        self.sympy_seconds += time.process_time() - t
 
     # -------------------------------------------------------------- driver
 
@@ -348,7 +352,7 @@ class Search:
                       front, self.ranges, self.pre, len(self.train), len(self.test),
                       self.train.dropped_invalid + self.test.dropped_invalid,
                       time.perf_counter() - self.t0, orig.max_bits, best.max_bits,
-                      notes=notes)
+                      notes=notes, cpu_seconds=time.process_time() - self.c0)
 
 
 def pareto(alts: list[Alt], key_cost=lambda a: a.cost) -> list[Alt]:

@@ -1,0 +1,128 @@
+"""Parallel scaling of the three scenes: 1 rank against 2 ranks (mpiexec), printed.
+
+    python bench/scaling.py                      # the issue's sizes
+    python bench/scaling.py --scene lj --steps 100
+    python bench/scaling.py --quick              # small sizes, a smoke test
+
+For each scene: particle-steps per second on 1 and on 2 ranks (wall time of the stepping,
+the slowest rank; setup and numba compilation excluded), the parallel efficiency
+(rate on 2 ranks / (2 x rate on 1 rank)), CPU seconds per rank, and the ghost traffic per
+step against what a full-property exchange of the same ghosts would send (the saving from
+sending only the properties the liveness pass marks as read across neighbours).
+
+Sizes: Lennard-Jones 32,000 atoms (LAMMPS in.lj), DEM avalanche 10,800 grains plus the
+wall grains, Gray-Scott 512 x 512. The machine has 2 cores shared with other jobs: the load
+average is printed next to the figures, and wall-clock efficiency falls when another job
+takes a core (MPI ranks that wait spin).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNNER = ROOT / "tests" / "mpi_runner.py"
+
+SCENES = {
+    # name: (runner scene, size overrides, steps, quick size, quick steps, params)
+    "lj": ("lennard_jones", ["L=20"], 200, ["L=8"], 100, []),
+    "dem": ("dem_avalanche_full", [], 300, [], 50, []),
+    "gs": ("gray_scott", ["G=256"], 100, ["G=64"], 40, []),
+}
+
+
+def mpiexec() -> str | None:
+    cand = Path(sys.executable).parent / "mpiexec"
+    return str(cand) if cand.exists() else shutil.which("mpiexec")
+
+
+def run(scene, ranks, steps, size, params, workdir) -> dict:
+    out = Path(workdir) / f"{scene}_{ranks}.npz"
+    cmd = [sys.executable, str(RUNNER), scene, "--steps", str(steps), "--out", str(out),
+           "--timing"]
+    for s in size:
+        cmd += ["--size", s]
+    for p in params:
+        cmd += ["--param", p]
+    if ranks > 1:
+        cmd = [mpiexec(), "-n", str(ranks), *cmd]
+    env = {k: v for k, v in os.environ.items() if k not in ("PMI_RANK", "PMI_SIZE")}
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=workdir, timeout=3600)
+    if p.returncode:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{p.stdout}{p.stderr}")
+    with np.load(out) as z:
+        return json.loads(str(z["stats"]))
+
+
+def load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", choices=sorted(SCENES), action="append")
+    ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args(argv)
+    if mpiexec() is None:
+        print("bench/scaling.py needs mpiexec: pip install 'ppme[mpi]'", file=sys.stderr)
+        return 2
+    names = a.scene or list(SCENES)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="ppme-scaling-") as tmp:
+        for name in names:
+            scene, size, steps, qsize, qsteps, params = SCENES[name]
+            if a.quick:
+                size, steps = qsize, qsteps
+            steps = a.steps or steps
+            load_before = load()
+            # a first short run compiles (numba cache) so that the timed runs do not
+            run(scene, 1, 2, size, params, tmp)
+            one = run(scene, 1, steps, size, params, tmp)
+            two = run(scene, 2, steps, size, params, tmp)
+            n = one["n_mobile"]
+            r1 = n * steps / one["wall"]
+            r2 = n * steps / two["wall"]
+            ranks = two["ranks"]
+            ghost = sum(r["ghost_bytes"] for r in ranks) / steps
+            full = sum(r["full_ghost_bytes"] for r in ranks) / steps
+            if ghost == 0 and sum(r["halo_bytes"] for r in ranks):
+                # grid stencils send one field per exchange (U, then V, at each rk stage); a
+                # full-property exchange would send all 5 columns (pos x 2, id, U, V) of the
+                # halo once per stage instead
+                halo = sum(r["halo_bytes"] for r in ranks)
+                exchanges = sum(r["halo_exchanges"] for r in ranks)
+                per_field = halo / max(exchanges, 1)
+                ghost = halo / steps
+                full = per_field * (exchanges / steps) / 2 * 5
+            rows.append((name, n, steps, r1, r2, r2 / (2 * r1), one["ranks"][0]["cpu"],
+                         [r["cpu"] for r in ranks], ghost, full,
+                         max(r["n_local"] for r in ranks) / (n / 2),
+                         sum(r["migrated"] for r in ranks), load_before, load()))
+    print(f"{'scene':6} {'particles':>9} {'steps':>5} {'1 rank p-s/s':>13} {'2 ranks p-s/s':>14} "
+          f"{'effic.':>7} {'cpu 1r':>7} {'cpu 2r (per rank)':>18} {'ghost B/step':>13} "
+          f"{'full B/step':>12} {'saving':>7} {'imbal.':>6} {'migr.':>6}  load before/after")
+    for (name, n, steps, r1, r2, eff, c1, c2, ghost, full, imb, migr, l0, l1) in rows:
+        saving = f"{full / ghost:.2f}x" if ghost else "-"
+        print(f"{name:6} {n:9d} {steps:5d} {r1:13.3g} {r2:14.3g} {eff:7.0%} {c1:7.2f} "
+              f"{' / '.join(f'{c:.2f}' for c in c2):>18} {ghost:13.4g} {full:12.4g} "
+              f"{saving:>7} {imb:6.3f} {migr:6d}  {l0} / {l1}")
+    print(f"\n{os.cpu_count()} cores; load average now {load()} (1, 5, 15 min). "
+          "Efficiency = 2-rank rate / (2 x 1-rank rate), wall time of the stepping.")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""ppme-lsp answers computed from one analysis (no connection): accuracy figures in hover
+and the accuracy rewrite as a code action, re-checked after it is applied."""
+
+from __future__ import annotations
+
+from lsprotocol import types as lsp
+
+from ppme_analysis.cli.lint import lint_source, settings_for
+from ppme_analysis.lsp import analysis as A
+
+ACCURACY_SCENE = """\
+# ppme-lint: extend-select = A001
+module acc "cancellation"
+param dt: [s] = 1
+domain box = [0, 1] [m] periodic
+particles c on grid(8) in box:
+    x: scalar [1] = 1e8
+    y: scalar [1] = 0
+timeloop step dt for 10:
+    foreach p in c:
+        p.y = sqrt(p.x + 1) - sqrt(p.x)
+    every 5 steps:
+        print c (y) to "acc"
+"""
+
+
+def _apply(text: str, edits) -> str:
+    lines = text.split("\n")
+
+    def offset(p: lsp.Position) -> int:  # ASCII text here: UTF-16 units are characters
+        return sum(len(l) + 1 for l in lines[: p.line]) + p.character
+
+    for e in sorted(edits, key=lambda e: offset(e.range.start), reverse=True):
+        text = text[: offset(e.range.start)] + e.new_text + text[offset(e.range.end):]
+    return text
+
+
+def test_accuracy_figures_in_hover_and_rewrite_action(tmp_path):
+    path = str(tmp_path / "acc.ppme")
+    settings = settings_for(path)
+    a = A.analyse(ACCURACY_SCENE, path, settings)
+    found = [d for d in a.diagnostics if d.code == "A001"]
+    assert len(found) == 1
+    d = found[0]
+    # `sqrt(p.x + 1) - sqrt(p.x)` at p.x = 1e8 cancels: about 26-27 of 53 bits are lost
+    # (the two square roots agree in their first log2(2 sqrt(1e8)) ≈ 14.3 bits, and the
+    # rounding of p.x + 1 costs the rest); the figures shown are the finding's own.
+    assert 20 < d.data["bits"] < 40
+    h = A.hover(a, d.span.line, d.span.col + 1)
+    text = h.contents.value
+    assert f"error: {d.data['bits']:.1f} bits → {d.data['after']:.1f} bits" in text
+    assert f"cost: {d.data['cost_before']} → {d.data['cost_after']}" in text
+    assert d.data["rewrite"] in text and "accuracy-loss" in text
+
+    # The rewrite is offered (not as a safe fix: fix-all leaves it out) and, applied, the
+    # expression no longer loses bits.
+    diag_range = A.lsp_diagnostics(a)[a.diagnostics.index(d)].range
+    actions = A.code_actions(a, "file:///acc.ppme", diag_range, None, settings)
+    rewrite = [x for x in actions if x.title.startswith("rewrite to")]
+    assert len(rewrite) == 1 and not rewrite[0].is_preferred
+    assert not [x for x in actions if x.kind == A.FIX_ALL_KIND]
+    new = _apply(ACCURACY_SCENE, rewrite[0].edit.changes["file:///acc.ppme"])
+    assert d.data["rewrite"] in new
+    after = lint_source(new, path, settings).diagnostics
+    assert not [x for x in after if x.code == "A001"]
+    assert not [x for x in after if x.severity == "error"]
+
+
+def test_vector_component_completion_and_local_hover(tmp_path):
+    text = (
+        "module v\nparam dt: [s] = 1\ndomain box = [0, 1] x [0, 1] [m] periodic\n"
+        "particles c on grid(4, 4) in box:\n    v: vector [m/s] = 0\n"
+        "timeloop step dt for 1:\n    foreach p in c:\n        let w = p.v dt\n"
+        "        p.v = p.v + w / dt\n"
+    )
+    a = A.analyse(text, "v.ppme", settings_for("v.ppme"))
+    # After `w.` on the last line: a 2-D scene's vector has x and y.
+    items = A.completion(a, 9, len("        p.v = p.v + w.") + 1)
+    assert [i.label for i in items] == ["x", "y"]
+    h = A.hover(a, 8, len("        let w") )
+    assert "local variable" in h.contents.value and "[m]" in h.contents.value
