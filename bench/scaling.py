@@ -11,7 +11,8 @@ step against what a full-property exchange of the same ghosts would send (the sa
 sending only the properties the liveness pass marks as read across neighbours).
 
 Sizes: Lennard-Jones 32,000 atoms (LAMMPS in.lj), DEM avalanche 10,800 grains plus the
-wall grains, Gray-Scott 512 x 512. The machine has 2 cores shared with other jobs: the load
+wall grains, Gray-Scott 256 x 256 (the example's grid; 512 x 512 on the same box breaks the
+stability limit at dt = 1 s). The machine has 2 cores shared with other jobs: the load
 average is printed next to the figures, and wall-clock efficiency falls when another job
 takes a core (MPI ranks that wait spin).
 """

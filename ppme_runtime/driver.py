@@ -93,7 +93,14 @@ class Operators(dict):
             elif ps.grid_shape is not None:
                 op = GridStencil.for_set(ps, scene.domain)
             else:
-                op = DCPSE(scene, set_name, f"_dcpse_{set_name}")
+                eps = None
+                if self.sim.parallel:
+                    # the mean spacing of the whole set, not of this rank's part
+                    from .reductions import count
+
+                    vol = float(np.prod(scene.domain.length))
+                    eps = (vol / max(count(ps, self.sim.comm), 1)) ** (1.0 / ps.dim)
+                op = DCPSE(scene, set_name, f"_dcpse_{set_name}", eps=eps)
             dict.__setitem__(self, set_name, op)
         if isinstance(op, DCPSE):
             stamp = (scene.rebuilds, self.sim.step, ps.n_local)

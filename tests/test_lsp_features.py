@@ -74,8 +74,15 @@ def test_vector_component_completion_and_local_hover(tmp_path):
         "        p.v = p.v + w / dt\n"
     )
     a = A.analyse(text, "v.ppme", settings_for("v.ppme"))
-    # After `w.` on the last line: a 2-D scene's vector has x and y.
-    items = A.completion(a, 9, len("        p.v = p.v + w.") + 1)
+    # Typing `w.` on a new last line: the loop no longer parses; the last good analysis
+    # knows w is a vector, and a 2-D scene's vectors have x and y.
+    typed = A.analyse(text + "        let z = w.\n", "v.ppme", settings_for("v.ppme"))
+    assert any(d.code.startswith("P") for d in typed.diagnostics)
+    items = A.completion(typed, 10, len("        let z = w.") + 1, fallback=a)
     assert [i.label for i in items] == ["x", "y"]
+    # And `p.` there: the properties of c (v and the built-in pos and id).
+    typed = A.analyse(text + "        let z = p.\n", "v.ppme", settings_for("v.ppme"))
+    items = A.completion(typed, 10, len("        let z = p.") + 1, fallback=a)
+    assert sorted(i.label for i in items) == ["id", "pos", "v"]
     h = A.hover(a, 8, len("        let w") )
     assert "local variable" in h.contents.value and "[m]" in h.contents.value

@@ -49,12 +49,29 @@ def check_and_generate(path: str, accuracy: bool = False):
         data = Path(path).read_bytes()
     except OSError as e:
         raise BuildError(f"{path}: cannot read: {e.strerror or e}", 2) from None
-    skip = () if accuracy else ("accuracy",)
-    ctx = pipeline.check(data, path, stop_after=pipeline.STOP_COMPILE, skip=skip)
+    if accuracy:
+        data = apply_accuracy_rewrites(data, path)
+    # the accuracy pass only reports; with --accuracy its rewrites are already in `data`
+    ctx = pipeline.check(data, path, stop_after=pipeline.STOP_COMPILE, skip=("accuracy",))
     if ctx.has_errors or "codegen" not in ctx.facts:
         text = format_diagnostics(ctx, path) or f"{path}: nothing to build"
         raise BuildError(text, 1)
     return ctx, ctx.facts["codegen"]
+
+
+def apply_accuracy_rewrites(data: bytes, path: str, budget: float | None = None) -> bytes:
+    """The program with ppme-opt's rewrites applied (in memory: the file is not touched);
+    each rewrite is reported on stderr with its bits and cost before and after."""
+    from ..passes.accuracy.program import find_rewrites
+
+    report = find_rewrites(data, path, budget=budget)
+    for r in report.rewrites:
+        print(f"{path}:{r.line}:{r.col}: accuracy: {r.original} -> {r.rewritten} "
+              f"({r.bits_before:.1f} -> {r.bits_after:.1f} bits, cost {r.cost_before:g} -> "
+              f"{r.cost_after:g}; over {r.ranges})", file=sys.stderr)
+    if not report.rewrites:
+        print(f"{path}: accuracy: no expression loses enough bits to rewrite", file=sys.stderr)
+    return report.new_text().encode("utf-8")
 
 
 def write_atomic(path: Path, text: str) -> None:

@@ -537,6 +537,15 @@ def _sets_from_text(a_text_lines: list[str], line: int, var: str, table) -> tupl
     return ()
 
 
+def _nearest_declared(table, name: str, line: int):
+    best = None
+    for sym in table.symbols:
+        if sym.name == name and sym.span.line and sym.span.line <= line:
+            if best is None or (sym.span.line, sym.span.col) > (best.span.line, best.span.col):
+                best = sym
+    return best
+
+
 def _property_items(table, sets) -> list[lsp.CompletionItem]:
     items = []
     for name in table.properties_of(sets):
@@ -573,6 +582,10 @@ def completion(a: Analysis, line: int, col: int, fallback: Analysis | None = Non
             continue
         scope = table.scope_at(line, var_col)
         sym = scope.lookup(var) if scope is not None else None
+        if sym is None or sym.kind == S.BUILTIN:
+            # The block being typed did not parse (or the cursor is past the end of the
+            # block it belonged to): the nearest declaration of the name above the cursor.
+            sym = _nearest_declared(table, var, line) or sym
         if cand is not a and sym is None:
             continue
         if sym is not None and sym.kind == S.PARTICLE_VAR and sym.sets:

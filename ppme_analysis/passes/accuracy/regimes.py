@@ -51,7 +51,7 @@ def _segment(errs: np.ndarray, penalty: float, max_segments: int):
 
 
 def infer(cands: list, errs: np.ndarray, samples, truth_expr, penalty_bits: float = 0.15,
-          max_segments: int = MAX_SEGMENTS, depth: int = 3, idx=None):
+          max_segments: int = MAX_SEGMENTS, depth: int = 2, idx=None):
     """The best branched expression over ``cands`` (errs: candidates x points), or None
     when no split beats the best single candidate by ``penalty_bits`` per point.
 
