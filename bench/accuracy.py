@@ -70,6 +70,9 @@ def main(argv=None):
     p.add_argument("--only", action="append", default=[])
     p.add_argument("--measure", action="store_true")
     p.add_argument("--rest", action="store_true")
+    p.add_argument("--no-hamming", action="store_true", help="with --rest: only the rest")
+    p.add_argument("--rest-limit", type=int, default=0,
+                   help="--rest: at most this many cores (0: all), spread over the files")
     p.add_argument("--scenes", action="store_true", help="only the speed-for-accuracy table")
     p.add_argument("--threshold", type=float, default=0.25,
                    help="--scenes: report expressions losing more bits than this")
@@ -86,6 +89,8 @@ def main(argv=None):
     cores = cores_of(sorted(glob.glob(str(HAMMING / "*.fpcore"))))
     if args.only:
         cores = [(f, c) for f, c in cores if any(o in c.name for o in args.only)]
+    if args.no_hamming:
+        cores = []
     rows = []
     hdr = (f"{'benchmark':34s} {'orig':>7s} {'ours':>7s} {'target':>7s} {'secs':>6s} "
            f"{'cpu s':>6s}")
@@ -123,7 +128,12 @@ def main(argv=None):
         rest = [f for f in sorted(glob.glob(str(FPBENCH / "**" / "*.fpcore"), recursive=True))
                 if "hamming" not in f]
         print(f"\n# the rest of FPBench: {len(rest)} files")
-        for fname, core in cores_of(rest):
+        others = [(f, c) for f, c in cores_of(rest) if c.precision in ("binary64", "real")]
+        if args.rest_limit and len(others) > args.rest_limit:
+            step = len(others) / args.rest_limit
+            others = [others[int(i * step)] for i in range(args.rest_limit)]
+        done = []
+        for fname, core in others:
             if core.precision not in ("binary64", "real"):
                 continue
             try:
@@ -131,8 +141,16 @@ def main(argv=None):
             except Exception as exc:  # a benchmark we cannot model is reported, not fatal
                 print(f"{core.name[:34]:34s} skipped: {exc}")
                 continue
-            print(f"{core.name[:34]:34s} {r.bits_before:7.2f} {r.bits_after:7.2f} {secs:6.1f}",
-                  flush=True)
+            print(f"{core.name[:34]:34s} {r.bits_before:7.2f} {r.bits_after:7.2f} "
+                  f"{target if target is not None else float('nan'):7.2f} {secs:6.1f} "
+                  f"{r.cpu_seconds:6.1f}", flush=True)
+            done.append((r.bits_before, r.bits_after, secs))
+        if done:
+            print(f"{'mean over ' + str(len(done)):34s} "
+                  f"{statistics.mean(d[0] for d in done):7.2f} "
+                  f"{statistics.mean(d[1] for d in done):7.2f}         "
+                  f"{statistics.mean(d[2] for d in done):6.1f}")
+            print(f"worse than the original: {sum(d[1] > d[0] + 1e-9 for d in done)}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
 

@@ -144,15 +144,16 @@ class StdioClient:
 def measure(client: StdioClient, uri: str, text: str, repeat: int) -> list[float]:
     client.notify("textDocument/didOpen", {"textDocument": {"uri": uri, "languageId": "ppme", "version": 1, "text": text}})
     client.wait_published(uri, 1)
-    # Edit the first line's end back and forth: insert a space, then delete it.
-    first = text.split("\n", 1)[0]
-    end = len(first.encode("utf-16-le")) // 2
+    # A realistic edit: retype one digit of the time step (`dt = 1e-4` <-> `2e-4`), a
+    # change that alters what the stability checks compute.
+    at = text.index("param dt: [s] = 1e-4") + len("param dt: [s] = ")
+    line = text.count("\n", 0, at)
+    char = len(text[text.rfind("\n", 0, at) + 1: at].encode("utf-16-le")) // 2
     times = []
     for v in range(2, repeat + 2):
-        if v % 2 == 0:
-            change = {"range": {"start": {"line": 0, "character": end}, "end": {"line": 0, "character": end}}, "text": " "}
-        else:
-            change = {"range": {"start": {"line": 0, "character": end}, "end": {"line": 0, "character": end + 1}}, "text": ""}
+        digit = "2" if v % 2 == 0 else "1"
+        change = {"range": {"start": {"line": line, "character": char},
+                            "end": {"line": line, "character": char + 1}}, "text": digit}
         t0 = time.perf_counter()
         client.notify("textDocument/didChange", {"textDocument": {"uri": uri, "version": v}, "contentChanges": [change]})
         t1, _ = client.wait_published(uri, v)
@@ -201,6 +202,7 @@ def main(argv=None) -> int:
             ok &= med <= target
             print(f"{name:36s} median {med:7.1f} ms  (min {min(times) * 1000:.1f}, max {max(times) * 1000:.1f}, "
                   f"n={len(times)}; target <= {target:.0f} ms: {verdict})")
+            pass_times(text)  # warm: the first run loads the grammar and unit tables
             breakdown = pass_times(text)
             print(" " * 38 + "pipeline in-process: " + ", ".join(f"{n} {ms:.0f}" for n, ms in breakdown)
                   + f" = {sum(ms for _, ms in breakdown):.0f} ms")

@@ -36,7 +36,7 @@ RUNNER = ROOT / "tests" / "mpi_runner.py"
 SCENES = {
     # name: (runner scene, size overrides, steps, quick size, quick steps, params)
     "lj": ("lennard_jones", ["L=20"], 200, ["L=8"], 100, []),
-    "dem": ("dem_avalanche_full", [], 300, [], 50, []),
+    "dem": ("dem_avalanche_full", [], 1000, [], 50, []),
     "gs": ("gray_scott", ["G=256"], 100, ["G=64"], 40, []),
 }
 

@@ -481,6 +481,37 @@ def bench_lammps(cells: int, steps: int, layers: int, dem_steps: int) -> list[st
     return lines
 
 
+def bench_generated(scene: str, steps: int, quick: bool) -> dict:
+    """What users run: the example program through ppme's code generator (`ppme run`)."""
+    from ppme_analysis.cli.build import check_and_generate, load_module
+
+    root = os.path.join(os.path.dirname(__file__), "..", "examples")
+    src = open(os.path.join(root, {"lj": "lennard_jones", "dem": "dem_avalanche",
+                                   "gs": "gray_scott"}[scene] + ".ppme"), encoding="utf-8").read()
+    if scene == "gs":  # 512 x 512 on [0, 5]^2 (same h as Pearson's 256 on 2.5: dt = 1 stays stable)
+        n = 64 if quick else 512
+        src = src.replace("grid(256, 256)", f"grid({n}, {n})").replace("[0, 2.5] x [0, 2.5]", "[0, 5] x [0, 5]")
+        src = src.replace("1.25 [m]", "2.5 [m]")
+    if scene == "lj" and quick:
+        src = src.replace("[0, 20 a] x [0, 20 a] x [0, 20 a]", "[0, 5 a] x [0, 5 a] x [0, 5 a]")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, f"{scene}.ppme")
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(src)
+        _, module_src = check_and_generate(path)
+    sim = load_module(module_src, f"bench_{scene}").Simulation()
+    sim.run(3)  # compile every kernel
+    n = sum(ps.n_local for ps in sim.scene.sets.values() if not ps.immobile)
+    t0 = cpu()
+    for _ in range(steps):
+        sim.step_once()
+    dt = cpu() - t0
+    return {"scene": scene, "n": n, "rate": n * steps / dt, "steps": steps,
+            "half": any(nl.half for nl in sim.scene.lists.values())}
+
+
 def validate() -> None:
     """The numpy versions are the same scenes: compare them with the runtime (small sizes)."""
     s = lj.make_scene(cells=5)
@@ -540,6 +571,17 @@ def main(argv=None):
         print(f"{r['scene']:58s} {r['ours']:14.3e} {r['numpy']:12.3e} {r['ours'] / r['numpy']:6.1f}x "
               f"{r['peak'] / r['n']:10.0f} B   ({r['note']})")
     print("\n(process CPU time on one core; peak = tracemalloc peak over setup + a few steps)")
+    print("\ngenerated code (the example programs through `ppme run`'s code generator):")
+    for name in ("lj", "dem", "gs"):
+        if a.scene not in (name, "all"):
+            continue
+        g = bench_generated(name, a.steps or (20 if q else {"lj": 200, "dem": 1000, "gs": 200}[name]), q)
+        ref = next((r for r in rows if r["scene"].lower().startswith(
+            {"lj": "lennard", "dem": "dem", "gs": "gray"}[name])), None)
+        vs = f", {g['rate'] / ref['ours']:.2f}x the reference kernels, " \
+             f"{g['rate'] / ref['numpy']:.1f}x numpy" if ref else ""
+        print(f"  {name:4s} {g['n']:>8,} particles  {g['rate']:.3e} particle-steps/s{vs}"
+              f"{' (half lists)' if g['half'] else ''}")
     if a.lammps:
         for line in bench_lammps(5 if q else 20, 50 if q else 500, 3 if q else 12, 50 if q else 1000):
             print(line)

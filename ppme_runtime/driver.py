@@ -40,6 +40,17 @@ def axpy(y: np.ndarray, x: np.ndarray, a: float, n: int) -> None:
     _axpy_flat(y[:n].reshape(-1), x[:n].reshape(-1), float(a))
 
 
+@njit(cache=True)
+def _lincomb_flat(y, y0, x, a):
+    for i in range(y.size):
+        y[i] = y0[i] + a * x[i]
+
+
+def lincomb(y: np.ndarray, y0: np.ndarray, x: np.ndarray, a: float, n: int) -> None:
+    """``y[:n] = y0[:n] + a * x[:n]`` without temporaries (rk4 stages)."""
+    _lincomb_flat(y[:n].reshape(-1), y0[:n].reshape(-1), x[:n].reshape(-1), float(a))
+
+
 def allreduce_tuple(values, op: str, comm=None) -> tuple:
     values = tuple(float(v) for v in values)
     if comm is None:
@@ -175,6 +186,13 @@ class SimulationBase:
                 if not ps.immobile:
                     sc.update_ghosts(name, ("pos",) + tuple(sorted(ps.ghosted)))
 
+    def _sync_grid(self, set_name: str, names=None) -> None:
+        """Before a kernel that applies a grid stencil inline: refresh the halo rows of the
+        grid set's ghosted properties (a no-op on one rank; see ppme_runtime/mpi.py)."""
+        if self.parallel:
+            ps = self.scene.sets[set_name]
+            self.scene.exchange.update_grid(ps, sorted(ps.ghosted) if names is None else names)
+
     def _frame(self, name: str, set_name: str, props) -> None:
         if self.parallel:
             from .mpi import write_frame
@@ -241,7 +259,12 @@ class SimulationBase:
     def snapshot(self, path) -> Path | None:
         """A PNG of the first set that the timeloop integrates, coloured by its first state."""
         for set_name, props in (self.state or {}).items():
-            prop = next((p for p in props if p != "pos"), None)
+            ps = self.scene.sets[set_name]
+            prop = next((p for p in props if p != "pos"), None) or next(iter(ps.props), None)
+            if self.parallel:
+                from .mpi import local_snapshot
+
+                return local_snapshot(self, path, set_name, prop)  # this rank's part
             write_png(path, self.scene.sets[set_name], prop, self.scene.domain,
                       title=f"{self.name} {set_name} step {self.step}")
             return Path(path)

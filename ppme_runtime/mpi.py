@@ -147,9 +147,10 @@ class Decomposition:
         return cls(domain, dims, cuts)
 
     @classmethod
-    def for_grid(cls, domain, size: int, shape, spacing) -> "Decomposition":
+    def for_grid(cls, domain, size: int, shape, spacing, dims=None) -> "Decomposition":
         """Cuts at grid-cell boundaries, as even as the point counts allow."""
-        dims = choose_dims(size, np.asarray(shape, float) * np.asarray(spacing, float))
+        if dims is None:
+            dims = choose_dims(size, np.asarray(shape, float) * np.asarray(spacing, float))
         cuts = []
         for a in range(domain.dim):
             k = np.round(np.arange(1, dims[a]) * shape[a] / dims[a]).astype(int)
@@ -264,12 +265,17 @@ class MPIExchange:
         self.imbalance = 1.0
         per = np.flatnonzero(domain.periodic)
         combos = [np.zeros(domain.dim)]
+        signs = [np.zeros(domain.dim, np.int64)]
         for c in itertools.product((-1, 0, 1), repeat=per.size):
             if any(c):
                 s = np.zeros(domain.dim)
                 s[per] = np.asarray(c) * domain.length[per]
                 combos.append(s)
+                sg = np.zeros(domain.dim, np.int64)
+                sg[per] = c
+                signs.append(sg)
         self.shifts = combos
+        self.shift_signs = signs  # -1 / 0 / +1 per axis of each shift
 
     # ------------------------------------------------------------------ geometry
     def region(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
@@ -303,15 +309,30 @@ class MPIExchange:
             cpos = pos[cand]
             slots = [[] for _ in range(self.size)]
             shifts = [[] for _ in range(self.size)]
+            # an image shifted by +L (-L) along an axis can only reach a box if the particle
+            # is within margin of the domain's low (high) side there: filter before testing
+            low = cpos < d.lo + margin
+            high = cpos >= d.hi - margin
             for k, s in enumerate(self.shifts):
-                xs = cpos + s if k else cpos
+                sg = self.shift_signs[k]
+                if k:
+                    ok = np.ones(cand.size, bool)
+                    for a in np.flatnonzero(sg):
+                        ok &= low[:, a] if sg[a] > 0 else high[:, a]
+                    sub = np.flatnonzero(ok)
+                    if sub.size == 0:
+                        continue
+                    xs = cpos[sub] + s
+                else:
+                    sub = None
+                    xs = cpos
                 for r in range(self.size):
                     if r == self.rank and k == 0:
                         continue
                     lo, hi = boxes[r]
                     hit = np.all((xs >= lo - margin) & (xs < hi + margin), axis=1)
                     if hit.any():
-                        sel = cand[hit]
+                        sel = cand[hit] if sub is None else cand[sub[hit]]
                         slots[r].append(sel)
                         shifts[r].append(np.broadcast_to(s, (sel.size, d.dim)))
             slot_cat = [np.concatenate(s) if s else np.zeros(0, np.int64) for s in slots]
@@ -352,6 +373,27 @@ class MPIExchange:
         k = recv.shape[0]
         for nm, v in _unpack(ps, send_names, recv).items():
             ps.arrays[nm][n:n + k] = v
+
+    def update_grid(self, ps: ParticleSet, names) -> None:
+        """Refresh the two halo rows of a slab-decomposed grid set: my first row goes to the
+        rank below (its row after), my last row to the rank above (its row before)."""
+        lo_nb, hi_nb, ny = self.grid_halo[ps.name]
+        names = [nm for nm in names if nm not in ("id", "pos")]  # grid points never move
+        if not names:
+            return
+        n = ps.n_local
+        ncols = sum(c for _, c in _columns(ps, names))
+        first = _pack(ps, names, np.arange(ny))
+        last = _pack(ps, names, np.arange(n - ny, n))
+        after = np.empty_like(first)
+        before = np.empty_like(last)
+        self.comm.Sendrecv(first, dest=lo_nb, sendtag=11, recvbuf=after, source=hi_nb, recvtag=11)
+        self.comm.Sendrecv(last, dest=hi_nb, sendtag=12, recvbuf=before, source=lo_nb, recvtag=12)
+        ps.n_ghost = 2 * ny
+        for nm, v in _unpack(ps, names, np.concatenate([after, before])).items():
+            ps.arrays[nm][n:n + 2 * ny] = v
+        self._account(ps, names, 2 * ny)
+        del ncols
 
     def _account(self, ps: ParticleSet, names, rows: int) -> None:
         self.ghost_bytes += rows * 8 * sum(c for _, c in _columns(ps, names))
@@ -702,9 +744,15 @@ def go_parallel(sim, comm, threshold: float | None = None) -> MPIExchange:
     if threshold is None:
         threshold = DEFAULT_IMBALANCE_THRESHOLD
     grid_sets = [ps for ps in scene.sets.values() if ps.grid_shape is not None]
+    slab = bool(grid_sets) and scene.domain.dim == 2 and bool(scene.domain.periodic.all())
+    if slab:
+        _check_halo_refresh(sim)
     if grid_sets:
         g = grid_sets[0]
-        decomp = Decomposition.for_grid(scene.domain, size, g.grid_shape, g.grid_spacing)
+        # a periodic 2-d grid is cut in slabs of whole rows: generated kernels may apply
+        # the 5-point stencil inline, wrapping rows, and see the halo rows as the wrap
+        decomp = Decomposition.for_grid(scene.domain, size, g.grid_shape, g.grid_spacing,
+                                        dims=[size, 1] if slab else None)
     else:
         mobile = [ps for ps in scene.sets.values() if not ps.immobile] or list(scene.sets.values())
         pts = np.concatenate([ps.arrays["pos"][:ps.n_local] for ps in mobile])
@@ -713,10 +761,12 @@ def go_parallel(sim, comm, threshold: float | None = None) -> MPIExchange:
     tables = {name: cs.export(scene.sets) for name, cs in scene.contacts.items()}
     rank = comm.Get_rank()
     ex.grid_blocks = {}
+    ex.grid_halo = {}
     for ps in scene.sets.values():
         n = ps.n_local
         ps.n_ghost = 0
         keep = decomp.owner(ps.arrays["pos"][:n]) == rank
+        halo_rows = None
         if ps.grid_shape is not None:
             # the kept points of a C-ordered grid are a C-ordered block of it
             idx = np.array(np.unravel_index(np.flatnonzero(keep), ps.grid_shape))
@@ -726,8 +776,23 @@ def go_parallel(sim, comm, threshold: float | None = None) -> MPIExchange:
             if int(np.prod(lshape)) != int(keep.sum()):
                 raise ValueError(f"grid set {ps.name!r}: rank {rank}'s points are not a block")
             ex.grid_blocks[ps.name] = (tuple(ps.grid_shape), offset, lshape)
+            if slab:
+                halo_rows = _slab_halo_rows(ps, scene.domain, offset, lshape)
             ps.grid_shape = lshape
         ps.remove(~keep, count_as_removed=False)
+        if halo_rows is not None:
+            # layout: owned rows, then the row after my last one, then the row before my
+            # first one: a kernel wrapping rows on (rows + 2, ny) reads them as neighbours
+            ny = lshape[1]
+            ps.reserve(ps.n_local + 2 * ny)
+            ps.n_ghost = 2 * ny
+            for nm, v in halo_rows.items():
+                ps.arrays[nm][ps.n_local:ps.n_local + 2 * ny] = v
+            ps.grid_shape = (lshape[0] + 2, ny)
+            c = decomp.coords(rank)[0]
+            p0 = decomp.dims[0]
+            ex.grid_halo[ps.name] = (decomp.rank_of(((c - 1) % p0, 0)),
+                                     decomp.rank_of(((c + 1) % p0, 0)), ny)
     # contact rows of particles another rank now owns are that rank's (it has them too)
     for name, table in tables.items():
         for key, (idi, idj, vals) in list(table.items()):
@@ -742,6 +807,40 @@ def go_parallel(sim, comm, threshold: float | None = None) -> MPIExchange:
     sim.seed(sim.seed_base + rank)  # independent streams for random numbers in the timeloop
     _abort_on_uncaught_exception(comm)
     return ex
+
+
+def _slab_halo_rows(ps: ParticleSet, domain, offset, lshape) -> dict[str, np.ndarray]:
+    """From the replicated grid: the row after and the row before this rank's rows (every
+    property; positions shifted across the periodic seam)."""
+    gnx, gny = ps.grid_shape
+    after = (offset[0] + lshape[0]) % gnx
+    before = (offset[0] - 1) % gnx
+    slots = np.concatenate([after * gny + np.arange(gny), before * gny + np.arange(gny)])
+    rows = {nm: ps.arrays[nm][slots].copy() for nm in ["pos", "id", *ps.props]}
+    if offset[0] + lshape[0] == gnx:
+        rows["pos"][:gny, 0] += domain.length[0]
+    if offset[0] == 0:
+        rows["pos"][gny:, 0] -= domain.length[0]
+    return rows
+
+
+def _check_halo_refresh(sim) -> None:
+    """A generated module that applies a grid stencil inline must refresh the halo rows
+    before it (``self._sync_grid(set)``); refuse to run one that does not, rather than
+    compute with stale halos."""
+    import inspect
+
+    from .driver import SceneSetupError
+
+    try:
+        src = inspect.getsource(type(sim).advance)
+    except (OSError, TypeError):
+        return
+    if ".grid_shape[" in src and "_sync_grid(" not in src:
+        raise SceneSetupError(
+            "this generated module applies the grid stencil inside its kernels without "
+            "refreshing the halo rows (self._sync_grid) and cannot run on more than one rank; "
+            "regenerate it with a ppme whose code generator emits the halo refresh")
 
 
 def _abort_on_uncaught_exception(comm) -> None:
@@ -865,3 +964,22 @@ def report_balance(sim) -> float:
             s = sim.series["_balance"] = CSVSeries(sim.out_dir / "balance.csv", list(row))
         s.append(sim.step, sim.time, row)
     return imb
+
+
+def local_snapshot(sim, path, set_name: str, prop) -> Path:
+    """``SimulationBase.snapshot`` under MPI (``ppme run`` calls it on rank 0 only, so it
+    cannot gather): a PNG of this rank's part, its owned grid block without the halo rows."""
+    from .output import write_png
+
+    ps = sim.scene.sets[set_name]
+    shape = ps.grid_shape
+    block = getattr(sim.scene.exchange, "grid_blocks", {}).get(set_name)
+    try:
+        if block is not None:
+            ps.grid_shape = block[2]
+        write_png(path, ps, prop, sim.scene.domain,
+                  title=f"{sim.name} {set_name} step {sim.step} (rank {sim.rank} of "
+                        f"{sim.comm.Get_size()})")
+    finally:
+        ps.grid_shape = shape
+    return Path(path)

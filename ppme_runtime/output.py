@@ -222,7 +222,8 @@ def write_png(path, ps, prop: str | None, domain=None, title: str = "") -> None:
     else:
         pos = ps.arrays["pos"][:n]
         yaxis = 1 if ps.dim == 2 else 2
-        sc = ax.scatter(pos[:, 0], pos[:, yaxis], c=values, s=2, cmap="coolwarm")
+        sc = ax.scatter(pos[:, 0], pos[:, yaxis], c=values, s=2,
+                        cmap="coolwarm" if values is not None else None)
         if values is not None:
             fig.colorbar(sc, ax=ax, label=prop)
         ax.set_aspect("equal")

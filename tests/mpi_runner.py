@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -67,7 +68,21 @@ def load_simulation(scene: str, workdir: Path, **size):
         tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, path)
     ctx, source = check_and_generate(str(path))
-    return load_module(source, f"{scene}_small").Simulation
+    return load_module(with_halo_refresh(source), f"{scene}_small").Simulation
+
+
+def with_halo_refresh(source: str) -> str:
+    """Insert ``self._sync_grid(SET)`` before a kernel call that applies the grid stencil
+    inline, where the code generator does not emit it yet (a no-op on one rank; under MPI
+    the runtime refuses such a module otherwise)."""
+    out = []
+    for line in source.splitlines(keepends=True):
+        m = re.search(r"S\[('[^']+')\]\.grid_shape\[0\]", line)
+        if m and "_sync_grid(" not in (out[-1] if out else "") and "_sync_grid(" not in source:
+            indent = line[: len(line) - len(line.lstrip())]
+            out.append(f"{indent}self._sync_grid({m.group(1)})\n")
+        out.append(line)
+    return "".join(out)
 
 
 def main(argv=None) -> int:

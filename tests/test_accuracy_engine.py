@@ -22,6 +22,8 @@ from ppme_analysis.passes.accuracy.series import rational_forms, series_forms
 from ppme_analysis.passes.accuracy.simplify import Simplifier
 
 P = ex.parse
+HAMMING = "/work/shared/fpbench/herbie/bench/hamming/*.fpcore"
+needs_fpbench = pytest.mark.skipif(not glob.glob(HAMMING), reason="FPBench not available")
 
 # --------------------------------------------------------------------------- syntax
 
@@ -96,9 +98,10 @@ def _canon(e):
     return out
 
 
+@needs_fpbench
 def test_fpcore_reader_reads_every_hamming_benchmark():
     cores = []
-    for f in sorted(glob.glob("/work/shared/fpbench/herbie/bench/hamming/*.fpcore")):
+    for f in sorted(glob.glob(HAMMING)):
         cores += ex.read_fpcore(open(f).read())
     assert len(cores) == 28
     quadp = next(c for c in cores if c.name.startswith("quadp"))

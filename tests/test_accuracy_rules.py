@@ -16,6 +16,7 @@ from ppme_analysis.passes.accuracy.series import Timeout, time_limit, to_sympy
 
 RULES = load_rules()
 HAMMING = "/work/shared/fpbench/herbie/bench/hamming/*.fpcore"
+needs_fpbench = pytest.mark.skipif(not glob.glob(HAMMING), reason="FPBench not available")
 
 
 def test_database_is_large_and_covers_every_family():
@@ -123,6 +124,7 @@ def test_a_wrong_rule_is_caught_by_the_check():
     assert "differs" in _sampled_identity(wrong[1])
 
 
+@needs_fpbench
 def test_no_rule_is_a_benchmark_expression():
     bodies = []
     for f in glob.glob(HAMMING):

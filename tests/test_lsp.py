@@ -54,15 +54,18 @@ async def push(lsp_client: LanguageClient):
     """A client without pull diagnostics (Neovim 0.9), positions in UTF-16."""
     await lsp_client.initialize_session(lsp.InitializeParams(
         capabilities=client_capabilities("neovim@v0.9.1"),
-        initialization_options={"debounce": 0.02}))
+        initialization_options={"debounce": 0.1}))
     yield
     await lsp_client.shutdown_session()
 
 
 @pytest_lsp.fixture(scope="module", config=ClientServerConfig(server_command=SERVER, client_factory=_recording_client))
 async def pull(lsp_client: LanguageClient):
-    """Neovim 0.11: pulls diagnostics and prefers UTF-8 positions."""
-    await lsp_client.initialize_session(lsp.InitializeParams(capabilities=client_capabilities("neovim@v0.11.0")))
+    """Neovim 0.11: pulls diagnostics and prefers UTF-8 positions; here it also accepts
+    workspace/diagnostic/refresh."""
+    caps = client_capabilities("neovim@v0.11.0")
+    caps.workspace.diagnostics = lsp.DiagnosticWorkspaceClientCapabilities(refresh_support=True)
+    await lsp_client.initialize_session(lsp.InitializeParams(capabilities=caps))
     yield
     await lsp_client.shutdown_session()
 
@@ -250,6 +253,19 @@ async def test_noqa_and_pyproject_and_reload(push: LanguageClient, tmp_path):
     assert got(diags) == expected(source, path)
 
 
+async def test_broken_pyproject_is_shown_and_defaults_used(push: LanguageClient, tmp_path):
+    project = tmp_path / "broken"
+    project.mkdir()
+    (project / "pyproject.toml").write_text('[tool.ppme.lint]\nignore = ["NOPE1"]\n', encoding="utf-8")
+    text = (EXAMPLES / "bad" / "L002_unused-param.ppme").read_text(encoding="utf-8")
+    path = project / "l002.ppme"
+    path.write_text(text, encoding="utf-8")
+    uri = open_doc(push, path, text)
+    diags = await published(push, uri, 1)
+    assert [d.code for d in diags] == ["L002"]  # the default selection
+    assert any("NOPE1" in m.message and m.type == lsp.MessageType.Error for m in push.messages)
+
+
 # ------------------------------------------------------------------ hover
 
 
@@ -435,6 +451,24 @@ async def test_one_megabyte_file_bounded_time(push: LanguageClient, tmp_path):
     assert h is not None and "[1/s]" in h.contents.value
 
 
+async def test_answers_from_cache_while_a_big_file_is_analysed(push: LanguageClient, tmp_path):
+    sys.path.insert(0, str(ROOT / "bench"))
+    try:
+        from lsp_latency import generated_program
+    finally:
+        sys.path.remove(str(ROOT / "bench"))
+    small = tmp_path / "small.ppme"
+    text = DEM.read_text(encoding="utf-8")
+    suri = open_doc(push, small, text)
+    await published(push, suri, 1)
+    buri = open_doc(push, tmp_path / "big2000.ppme", generated_program(2000))
+    h = await push.text_document_hover_async(lsp.HoverParams(doc_id(suri), position_of(text, "γn", offset=1)))
+    assert "[1/s]" in h.contents.value
+    # The hover came back while the 2,000-line program was still being checked.
+    assert not any(p.uri == buri for p in push.published)
+    assert await published(push, buri, 1) == []
+
+
 # ------------------------------------------------------------------ pull diagnostics
 
 
@@ -457,3 +491,26 @@ async def test_pull_diagnostics_utf8_and_never_pushed(pull: LanguageClient, tmp_
     assert report.kind == "full" and list(report.items) == []
     await asyncio.sleep(0.3)  # longer than the debounce: nothing may have been pushed
     assert [p for p in pull.published if p.uri == uri] == []
+
+
+async def test_pull_client_is_asked_to_refresh_on_config_change(pull: LanguageClient, tmp_path):
+    pyproject = tmp_path / "pyproject.toml"
+    pyproject.write_text("[tool.ppme.lint]\nignore = []\n", encoding="utf-8")
+    text = (EXAMPLES / "bad" / "L002_unused-param.ppme").read_text(encoding="utf-8")
+    path = tmp_path / "l002.ppme"
+    path.write_text(text, encoding="utf-8")
+    uri = open_doc(pull, path, text)
+    report = await pull.text_document_diagnostic_async(lsp.DocumentDiagnosticParams(doc_id(uri)))
+    assert [d.code for d in report.items] == ["L002"]
+    pyproject.write_text('[tool.ppme.lint]\nignore = ["L"]\n', encoding="utf-8")
+    before = pull.diagnostic_refresh_count
+    pull.workspace_did_change_watched_files(lsp.DidChangeWatchedFilesParams(changes=[
+        lsp.FileEvent(uri=pyproject.as_uri(), type=lsp.FileChangeType.Changed)]))
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + TIMEOUT
+    while pull.diagnostic_refresh_count == before and loop.time() < deadline:
+        await asyncio.sleep(0.01)
+    assert pull.diagnostic_refresh_count == before + 1
+    report2 = await pull.text_document_diagnostic_async(lsp.DocumentDiagnosticParams(
+        doc_id(uri), previous_result_id=report.result_id))
+    assert report2.kind == "full" and list(report2.items) == []

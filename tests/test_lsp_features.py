@@ -1,12 +1,17 @@
 """ppme-lsp answers computed from one analysis (no connection): accuracy figures in hover
-and the accuracy rewrite as a code action, re-checked after it is applied."""
+and the accuracy rewrite as a code action, completion while typing, noqa actions, and a
+check that an extern module is never imported."""
 
 from __future__ import annotations
+
+import pathlib
 
 from lsprotocol import types as lsp
 
 from ppme_analysis.cli.lint import lint_source, settings_for
 from ppme_analysis.lsp import analysis as A
+
+EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
 
 ACCURACY_SCENE = """\
 # ppme-lint: extend-select = A001
@@ -86,3 +91,41 @@ def test_vector_component_completion_and_local_hover(tmp_path):
     assert sorted(i.label for i in items) == ["id", "pos", "v"]
     h = A.hover(a, 8, len("        let w") )
     assert "local variable" in h.contents.value and "[m]" in h.contents.value
+
+
+def test_extern_module_is_never_imported(tmp_path, monkeypatch):
+    # A module whose import would leave a mark: the server must check the program
+    # without running any of it.
+    marker = tmp_path / "imported.txt"
+    (tmp_path / "ppme_probe_forces.py").write_text(
+        f"open({str(marker)!r}, 'w').write('imported')\ndef drag(v):\n    return v\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    text = (
+        'module probe\nextern drag(v: vector [m/s]) -> vector [m/s] from "ppme_probe_forces"\n'
+        "param dt: [s] = 1\ndomain box = [0, 1] x [0, 1] [m] periodic\n"
+        "particles c on grid(4, 4) in box:\n    v: vector [m/s] = 0\n"
+        "timeloop step dt for 1:\n    foreach p in c:\n        p.v = drag(p.v)\n"
+    )
+    a = A.analyse(text, str(tmp_path / "probe.ppme"), settings_for(str(tmp_path / "probe.ppme")))
+    A.hover(a, 9, 16)
+    A.code_actions(a, "file:///probe.ppme", lsp.Range(lsp.Position(0, 0), lsp.Position(9, 0)), None,
+                   settings_for(str(tmp_path / "probe.ppme")))
+    assert a.program is not None and not [d for d in a.diagnostics if d.severity == "error"]
+    assert not marker.exists()
+    import sys
+
+    assert "ppme_probe_forces" not in sys.modules
+
+
+def test_noqa_action_extends_an_existing_directive():
+    path = "l002.ppme"
+    base = (EXAMPLES / "bad" / "L002_unused-param.ppme").read_text(encoding="utf-8")
+    text = base.replace("# expect: L002", "# noqa: U001")
+    a = A.analyse(text, path, settings_for(path))
+    assert [d.code for d in a.diagnostics] == ["L002"]  # U001 in the noqa does not silence it
+    actions = A.code_actions(a, "file:///l002.ppme", lsp.Range(lsp.Position(3, 0), lsp.Position(3, 10)))
+    noqa = [x for x in actions if "noqa" in x.title]
+    assert len(noqa) == 1
+    new = _apply(text, noqa[0].edit.changes["file:///l002.ppme"])
+    assert new.split("\n")[3].endswith("# noqa: U001, L002")
+    assert lint_source(new, path, settings_for(path)).diagnostics == []

@@ -147,6 +147,10 @@ def main(argv=None, prog: str = "ppme run") -> int:
     try:
         sim = module.Simulation(params, out, a.seed, comm=comm) if comm is not None else \
             module.Simulation(params, out, a.seed)
+    except ImportError as e:
+        say(f"ppme run: {a.file}: an extern function's module cannot be imported: {e} "
+            "(put it on PYTHONPATH)", file=sys.stderr)
+        return 1
     except (SceneSetupError, ValueError) as e:
         say(f"ppme run: {a.file}: cannot set up the scene: {e}", file=sys.stderr)
         return 1

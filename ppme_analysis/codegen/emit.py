@@ -270,6 +270,8 @@ class ExprEmitter:
                 return V([f"{arr}[{k}, {a}]" for a in range(comps)], True)
             return V([f"{arr}[{k}, 0]"])
         if kind == "builtin" or (sym is None and e.id in ("time", "step")):
+            if e.id == "pi":
+                return V([repr(3.141592653589793)])
             if e.id == "time":
                 return V([self.args.add("t_now", "self.time") if self.in_kernel else "self.time"])
             if e.id == "step":
@@ -363,9 +365,16 @@ class ExprEmitter:
         f = e.func
         sym = e.ann.get("symbol")
         if getattr(sym, "kind", None) == "extern" or f in self.gen.externs:
+            # vectors go in and come out as tuples; the function is jitted at run time
             args = [self.expr(a) for a in e.args]
-            flat = [c for a in args for c in a.comps]
-            return V([f"X_{ascii_name(f)}({', '.join(flat)})"])
+            text = ", ".join(f"({', '.join(a.comps)},)" if a.vector else a.s for a in args)
+            call = f"X_{ascii_name(f)}({text})"
+            x = self.gen.externs[f]
+            if x.result is not None and x.result.kind == "vector":
+                name = self.namer.fresh("_ext")
+                self.lines.add(f"{name} = {call}")
+                return V([f"{name}[{a}]" for a in range(self.gen.dim)], True)
+            return V([call])
         if f == "vec":
             comps = [self.expr(a).s for a in e.args]
             return self.tmp(V(comps, True))
@@ -403,6 +412,8 @@ class ExprEmitter:
 
     def _e_Diff(self, e: ir.Diff) -> V:
         for node, buf, index in self.derived:
+            if node == e and index == "inline":
+                return V([buf])
             if node == e:
                 if self.gen.diff_is_vector(e):
                     return V([f"{buf}[{index}, {a}]" for a in range(self.gen.dim)], True)
@@ -559,6 +570,7 @@ class ModuleGen:
         self.state_props: dict[str, list[str]] = {}
         self._hoist_counter = 0
         self.prime_lines = Lines(2)
+        self.inline_stencil = False
         self._analyse_symmetry()
         self.hoist_values: list[tuple[ir.Expr, str, V]] = []
 
@@ -957,40 +969,119 @@ class ModuleGen:
     def _run_stmts(self, driver: ExprEmitter, stmts) -> None:
         driver.stmts(stmts)
 
-    def _rhs_kernel(self, driver: ExprEmitter, s: ir.Integrate, eqs, tag: str) -> dict[str, str]:
+    def _rhs_kernel(self, driver: ExprEmitter, s: ir.Integrate, eqs, tag: str,
+                    fused: bool = False) -> dict[str, str]:
         k, em = self.new_kernel(f"rhs_{s.set}", f"line {eqs[0].span.line}: right sides of {s.method} {s.set}")
         em.outer = self._visible(driver)
         em.reserve_outer()
         n = k.args.add(f"n_{ascii_name(s.set)}", f"S[{s.set!r}].n_local")
         em.bare = Binding(s.set, "i")
-        derived = self._derived_nodes(eqs)
-        for d in derived:
+        derived = []
+        inline: list[str] = []  # each application once per particle and stage, into a local
+        grid_loop = None
+        for d in self._derived_nodes(eqs):
+            if self._inline_stencil(d, s.set):
+                # the 5-point stencil evaluated in the kernel: no derived field to stream
+                prop = self._operand_prop(d)
+                u = em.array(s.set, prop)
+                nx = em.args.add(f"gnx_{ascii_name(s.set)}", f"S[{s.set!r}].grid_shape[0]")
+                ny = em.args.add(f"gny_{ascii_name(s.set)}", f"S[{s.set!r}].grid_shape[1]")
+                ihx2 = em.args.add(f"ihx2_{ascii_name(s.set)}", f"S[{s.set!r}].grid_spacing[0] ** -2")
+                ihy2 = em.args.add(f"ihy2_{ascii_name(s.set)}", f"S[{s.set!r}].grid_spacing[1] ** -2")
+                local = em.namer.fresh(f"d_lap_{prop}")
+                inline.append(f"{local} = ({u}[i_xm] - 2.0 * {u}[i] + {u}[i_xp]) * {ihx2} + "
+                              f"({u}[i_ym] - 2.0 * {u}[i] + {u}[i_yp]) * {ihy2}")
+                grid_loop = (nx, ny)
+                em.derived.append((d, local, "inline"))
+                self.inline_stencil = True
+                continue
+            derived.append(d)
             buf = self._buffer_for(d, s.set)
             em.args.add(buf, f"self.buf[{buf!r}]")
             em.derived.append((d, buf, "i"))
         out = {}
-        k.body.add(f"for i in range({n}):")
+        if grid_loop:
+            # a periodic grid: walk rows and columns so the neighbours' slots need no division
+            nx, ny = grid_loop
+            k.body.add(f"for ix in range({nx}):")
+            k.body.level += 1
+            k.body.add(f"row_m = ((ix - 1 + {nx}) % {nx}) * {ny}")
+            k.body.add(f"row_p = ((ix + 1) % {nx}) * {ny}")
+            k.body.add(f"for iy in range({ny}):")
+            k.body.level += 1
+            k.body.add(f"i = ix * {ny} + iy")
+            k.body.add("i_xm = row_m + iy")
+            k.body.add("i_xp = row_p + iy")
+            k.body.add(f"i_ym = i - 1 if iy > 0 else i + {ny} - 1")
+            k.body.add(f"i_yp = i + 1 if iy < {ny} - 1 else i - {ny} + 1")
+            k.body.level -= 1
+            k.body.level -= 1
+            header_level = 1  # the `with` below adds the level of the column loop's body
+        else:
+            k.body.add(f"for i in range({n}):")
+            header_level = 0
+        k.body.level += header_level
         with k.body.indent():
+            for line in inline:
+                k.body.add(line)
             for eq in eqs:
                 self.comment(k.body, eq)
                 v = em.expr(eq.rhs)
                 buf = f"R_{ascii_name(eq.target)}_{ascii_name(s.set)}"
                 vector = self.is_vector_prop(s.set, eq.target)
-                self.buffers[buf] = (s.set, self.dim if vector else 1)
-                k.args.add(buf, f"self.buf[{buf!r}]")
-                if vector:
+                if not fused:
+                    self.buffers[buf] = (s.set, self.dim if vector else 1)
+                    k.args.add(buf, f"self.buf[{buf!r}]")
+                if fused:
+                    self._fused_rk4_update(em, k, s.set, eq.target, v, vector)
+                elif vector:
                     v = em.vec_of(v)
                     for a, c in enumerate(v.comps):
                         k.body.add(f"{buf}[i, {a}] = {c}")
                 else:
                     k.body.add(f"{buf}[i] = {v.s}")
                 out[eq.target] = buf
+        k.body.level -= header_level
         if derived and any(self._needs_sync(s.set) for _ in [0]):
             driver.lines.add("self._sync()")
         for d in derived:
             self._compute_derived(driver, d, s.set)
+        if fused:
+            for eq in eqs:  # the right sides read the stage's state, not the step's start
+                name = f"A_{ascii_name(s.set)}_{ascii_name(eq.target)}"
+                if name in k.args.items:
+                    k.args.items[name] = f"cur[{eq.target!r}]"
         driver.lines.add(k.call())
         return out
+
+    def _fused_rk4_update(self, em: ExprEmitter, k: Kernel, set_name: str, prop: str,
+                          v: V, vector: bool) -> None:
+        """One rk4 stage in the right-side kernel: accumulate k_s and write the next
+        stage's state (or, at the last stage, the step's result) without extra passes."""
+        tag = f"{ascii_name(prop)}_{ascii_name(set_name)}"
+        acc = k.args.add(f"K_{tag}", f"self.buf['K_{tag}']")
+        y0 = k.args.add(f"Y0_{tag}", f"S[{set_name!r}].arrays[{prop!r}]")
+        nxt = k.args.add(f"N_{tag}", f"nxt[{prop!r}]")
+        for name in ("w", "cdt", "final", "dt6"):
+            k.args.add(f"rk_{name}", f"rk_{name}")
+        comps = self.dim if vector else 1
+        for b in ("K", "Y1", "Y2"):
+            self.buffers[f"{b}_{tag}"] = (set_name, comps)
+        v = em.vec_of(v) if vector else em.tmp(v, "r")
+        for a, c in enumerate(v.comps):
+            ix = f"i, {a}" if vector else "i"
+            r = em.namer.fresh("_r")
+            k.body.add(f"{r} = {c}")
+            k.body.add(f"{acc}[{ix}] = {r} if rk_w == 1.0 and not rk_final else {acc}[{ix}] + rk_w * {r}")
+            k.body.add("if rk_final:")
+            k.body.add(f"    {y0}[{ix}] += rk_dt6 * {acc}[{ix}]")
+            k.body.add("else:")
+            k.body.add(f"    {nxt}[{ix}] = {y0}[{ix}] + rk_cdt * {r}")
+
+    def _inline_stencil(self, d: ir.Diff, set_name: str) -> bool:
+        """∇² on a periodic 2-d grid set: fused into the kernel with the runtime's stencil."""
+        return (d.op == "lap" and set_name in self.grid_sets and self.dim == 2
+                and all(b == "periodic" for b in self._boundaries()))
 
     def _needs_sync(self, set_name: str) -> bool:
         return set_name not in self.grid_sets
@@ -1013,6 +1104,21 @@ class ModuleGen:
     def _rk4(self, driver: ExprEmitter, s: ir.Integrate, stmts, eqs) -> None:
         L = driver.lines
         targets = [eq.target for eq in eqs]
+        if not stmts and "pos" not in targets and all(
+                self._inline_stencil(d, s.set) for d in self._derived_nodes(eqs)):
+            # one pass per stage: state buffers y0 -> Y1 -> Y2 -> Y1 -> y0 (the result)
+            tags = {t: f"{ascii_name(t)}_{ascii_name(s.set)}" for t in targets}
+            L.add(f"y0 = {{{', '.join(f'{t!r}: S[{s.set!r}].arrays[{t!r}]' for t in targets)}}}")
+            L.add(f"y1 = {{{', '.join(f'{t!r}: self.buf[{chr(39)}Y1_{tags[t]}{chr(39)}]' for t in targets)}}}")
+            L.add(f"y2 = {{{', '.join(f'{t!r}: self.buf[{chr(39)}Y2_{tags[t]}{chr(39)}]' for t in targets)}}}")
+            L.add("for cur, nxt, rk_w, c_next in ((y0, y1, 1.0, 0.5), (y1, y2, 2.0, 0.5), "
+                  "(y2, y1, 2.0, 1.0), (y1, y0, 1.0, 0.0)):")
+            with L.indent():
+                L.add("rk_final = nxt is y0")
+                L.add("rk_cdt = c_next * P_dt_step")
+                L.add("rk_dt6 = P_dt_step / 6.0")
+                self._rhs_kernel(driver, s, eqs, "rk4", fused=True)
+            return
         L.add(f"ps = S[{s.set!r}]")
         L.add("n = ps.n_local")
         L.add(f"y0 = {{name: ps.arrays[name][:n].copy() for name in {targets!r}}}")
@@ -1022,14 +1128,15 @@ class ModuleGen:
             L.add("if stage > 0:")
             with L.indent():
                 for t in targets:
-                    L.add(f"ps.arrays[{t!r}][:n] = y0[{t!r}] + (c_in * P_dt_step) * "
-                          f"self.buf[{'R_' + ascii_name(t) + '_' + ascii_name(s.set)!r}][:n]")
+                    rbuf = "R_" + ascii_name(t) + "_" + ascii_name(s.set)
+                    L.add(f"drv.lincomb(ps.arrays[{t!r}], y0[{t!r}], self.buf[{rbuf!r}], "
+                          f"c_in * P_dt_step, n)")
             self._run_stmts(driver, stmts)
             rhs = self._rhs_kernel(driver, s, eqs, "rk4")
             for t in targets:
-                L.add(f"acc[{t!r}] += w * self.buf[{rhs[t]!r}][:n]")
+                L.add(f"drv.axpy(acc[{t!r}], self.buf[{rhs[t]!r}], w, n)")
         for t in targets:
-            L.add(f"ps.arrays[{t!r}][:n] = y0[{t!r}] + (P_dt_step / 6.0) * acc[{t!r}]")
+            L.add(f"drv.lincomb(ps.arrays[{t!r}], y0[{t!r}], acc[{t!r}], P_dt_step / 6.0, n)")
         if "pos" in targets:
             self._after_drift(driver, s.set)
 

@@ -320,10 +320,11 @@ def _noqa_edit(a: Analysis, d: Diagnostic) -> lsp.TextEdit | None:
         return None
     end = a.linemap.position(d.span.line, len(text) + 1)
     if existing:
-        # "# noqa: U001" -> "# noqa: U001, L002": insert after the last code of the directive
+        # "# noqa: U001" -> "# noqa: U001, L002": insert after the directive's last code
         start = noqa.comment_start(text)
-        m = noqa._NOQA.search(text, start)
-        pos = a.linemap.position(d.span.line, m.end() + 1)
+        upper = text.upper()
+        end_of_codes = max(upper.find(c, start) + len(c) for c in existing if upper.find(c, start) >= 0)
+        pos = a.linemap.position(d.span.line, end_of_codes + 1)
         return lsp.TextEdit(range=lsp.Range(pos, pos), new_text=f", {d.code}")
     return lsp.TextEdit(range=lsp.Range(end, end), new_text=f"  # noqa: {d.code}")
 

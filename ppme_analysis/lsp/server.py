@@ -12,7 +12,8 @@ meantime is dropped, and the newer text is analysed next.
 
 Settings: ``[tool.ppme.lint]`` of the nearest pyproject.toml (as ``ppme-lint``), re-read
 when the client reports a pyproject.toml change (``workspace/didChangeWatchedFiles``).
-``initializationOptions`` may set ``{"debounce": seconds}`` (default 0.05).
+``initializationOptions`` may set ``{"debounce": seconds}`` (default 0.05) and
+``{"showInfo": true}`` (report info findings, as ``ppme-lint --show-info``).
 """
 
 from __future__ import annotations
@@ -56,6 +57,8 @@ class PpmeLanguageServer(LanguageServer):
         self.worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppme-analysis")
         self.lock = threading.Lock()
         self.shown_config_errors: set[str] = set()
+        self.validated: set[int] = set()  # ids of the configs whose selectors were checked
+        self.show_info = False  # initializationOptions "showInfo": as ppme-lint --show-info
         self.loop: asyncio.AbstractEventLoop | None = None
 
     # ---- settings
@@ -67,18 +70,20 @@ class PpmeLanguageServer(LanguageServer):
         where = path if path not in ("-", "") else os.path.join(os.getcwd(), "untitled.ppme")
         try:
             cfg = self.resolver.for_path(where)
-            selectors = list(cfg.select or ()) + list(cfg.extend_select) + list(cfg.ignore)
-            for codes in cfg.per_file_ignores.values():
-                selectors += codes
-            if selectors:
-                validate(selectors, str(cfg.source or "configuration"))
-            return settings_for(path, cfg)
+            if id(cfg) not in self.validated:  # as ppme-lint: unknown selectors are errors
+                selectors = list(cfg.select or ()) + list(cfg.extend_select) + list(cfg.ignore)
+                for codes in cfg.per_file_ignores.values():
+                    selectors += codes
+                if selectors:
+                    validate(selectors, str(cfg.source or "configuration"))
+                self.validated.add(id(cfg))
+            return settings_for(path, cfg, show_info=self.show_info)
         except ConfigError as e:
             message = str(e)
             if message not in self.shown_config_errors:
                 self.shown_config_errors.add(message)
                 self.notify_user(f"ppme-lsp: {message} (using the default settings)")
-            return settings_for(path, LintConfig())
+            return settings_for(path, LintConfig(), show_info=self.show_info)
 
     def notify_user(self, message: str) -> None:
         """window/showMessage, from whichever thread (settings are read in the worker)."""
@@ -90,6 +95,7 @@ class PpmeLanguageServer(LanguageServer):
 
     def reload_config(self) -> None:
         self.resolver = ConfigResolver()
+        self.validated.clear()
         self.config_generation += 1
         self.shown_config_errors.clear()
         self.analyses.clear()
@@ -114,13 +120,9 @@ class PpmeLanguageServer(LanguageServer):
             return a
         return None
 
-    def analyse_now(self, uri: str) -> A.Analysis:
-        """The analysis of the document as it is now (computed here if needed)."""
-        a = self.current(uri)
-        if a is not None:
-            return a
-        doc = self.document(uri)
-        return self._store(uri, self._run(doc.source, self.path_of(uri), self._key(doc)))
+    def locked(self, fn, *args):
+        with self.lock:
+            return fn(*args)
 
     def _run(self, text: str, path: str, key) -> A.Analysis:
         with self.lock:  # one analysis at a time: the passes share caches
@@ -135,8 +137,9 @@ class PpmeLanguageServer(LanguageServer):
                 self.last_good[uri] = a
         return a
 
-    async def analyse_async(self, uri: str) -> A.Analysis | None:
-        """Analyse the current text in the worker; None if the text changed meanwhile."""
+    async def analyse_async(self, uri: str) -> A.Analysis:
+        """The analysis of the document's current text, computed in the worker thread (one
+        at a time) unless cached. It is kept only if the text is still current."""
         a = self.current(uri)
         if a is not None:
             return a
@@ -197,14 +200,14 @@ def _loop_running() -> bool:
 
 
 def _guard(fn):
-    """Handlers log and give an empty answer on an unexpected error: the editor must
-    never lose its language server to one odd document."""
+    """Request handlers log and give an empty answer on an unexpected error: the editor
+    must never lose its language server to one odd document."""
     import functools
 
     @functools.wraps(fn)
-    def wrapper(ls, params):
+    async def wrapper(ls, params):
         try:
-            return fn(ls, params)
+            return await fn(ls, params)
         except Exception:  # noqa: BLE001
             log.exception("%s failed", fn.__name__)
             return None
@@ -226,6 +229,8 @@ def initialize(ls: PpmeLanguageServer, params: lsp.InitializeParams):
     opts = params.initialization_options
     if isinstance(opts, dict) and isinstance(opts.get("debounce"), (int, float)):
         ls.debounce = max(0.0, float(opts["debounce"]))
+    if isinstance(opts, dict) and isinstance(opts.get("showInfo"), bool):
+        ls.show_info = opts["showInfo"]
     ls.loop = asyncio.get_running_loop() if _loop_running() else None
 
 
@@ -280,6 +285,7 @@ def did_close(ls: PpmeLanguageServer, params: lsp.DidCloseTextDocumentParams):
         t.cancel()
     ls.analyses.pop(uri, None)
     ls.last_good.pop(uri, None)
+    ls.running.pop(uri, None)
     if not ls.pull:
         ls.text_document_publish_diagnostics(lsp.PublishDiagnosticsParams(uri=uri, diagnostics=[]))
 
@@ -307,10 +313,8 @@ async def pull_diagnostics(ls: PpmeLanguageServer, params: lsp.DocumentDiagnosti
     uri = params.text_document.uri
     for _ in range(20):  # the text may change while it is analysed: analyse the new one
         a = await ls.analyse_async(uri)
-        if a is not None and ls.current(uri) is a:
+        if ls.current(uri) is a:
             break
-    else:
-        a = ls.analyse_now(uri)
     result_id = f"{a.version[1]}:{a.version[0]}:{hash(a.text) & 0xFFFFFFFF:x}"
     if params.previous_result_id == result_id:
         return lsp.RelatedUnchangedDocumentDiagnosticReport(result_id=result_id)
@@ -320,53 +324,59 @@ async def pull_diagnostics(ls: PpmeLanguageServer, params: lsp.DocumentDiagnosti
 # ------------------------------------------------------------------ requests
 
 
-def _at(ls: PpmeLanguageServer, uri: str, pos: lsp.Position) -> tuple[A.Analysis, int, int]:
-    a = ls.analyse_now(uri)
+async def _at(ls: PpmeLanguageServer, uri: str, pos: lsp.Position) -> tuple[A.Analysis, int, int]:
+    # Analysed in the worker (or taken from the cache): the server keeps reading messages
+    # while a big file is checked. The text is the one the request was made against.
+    a = await ls.analyse_async(uri)
     line, col = a.linemap.ppme_position(pos)
     return a, line, col
 
 
 @server.feature(lsp.TEXT_DOCUMENT_HOVER)
 @_guard
-def hover(ls: PpmeLanguageServer, params: lsp.HoverParams):
-    a, line, col = _at(ls, params.text_document.uri, params.position)
+async def hover(ls: PpmeLanguageServer, params: lsp.HoverParams):
+    a, line, col = await _at(ls, params.text_document.uri, params.position)
     return A.hover(a, line, col)
 
 
 @server.feature(lsp.TEXT_DOCUMENT_CODE_ACTION,
                 lsp.CodeActionOptions(code_action_kinds=[lsp.CodeActionKind.QuickFix, A.FIX_ALL_KIND]))
 @_guard
-def code_action(ls: PpmeLanguageServer, params: lsp.CodeActionParams):
+async def code_action(ls: PpmeLanguageServer, params: lsp.CodeActionParams):
     uri = params.text_document.uri
-    a = ls.analyse_now(uri)
-    return A.code_actions(a, uri, params.range, params.context.only, ls.settings(a.path))
+    a = await ls.analyse_async(uri)
+    settings = ls.settings(a.path)
+    loop = asyncio.get_running_loop()
+    # "Fix all" re-lints after each round of fixes: in the worker too.
+    return await loop.run_in_executor(ls.worker, ls.locked, A.code_actions, a, uri, params.range,
+                                      params.context.only, settings)
 
 
 @server.feature(lsp.TEXT_DOCUMENT_DOCUMENT_SYMBOL)
 @_guard
-def document_symbol(ls: PpmeLanguageServer, params: lsp.DocumentSymbolParams):
-    return A.document_symbols(ls.analyse_now(params.text_document.uri))
+async def document_symbol(ls: PpmeLanguageServer, params: lsp.DocumentSymbolParams):
+    return A.document_symbols(await ls.analyse_async(params.text_document.uri))
 
 
 @server.feature(lsp.TEXT_DOCUMENT_DEFINITION)
 @_guard
-def definition(ls: PpmeLanguageServer, params: lsp.DefinitionParams):
-    a, line, col = _at(ls, params.text_document.uri, params.position)
+async def definition(ls: PpmeLanguageServer, params: lsp.DefinitionParams):
+    a, line, col = await _at(ls, params.text_document.uri, params.position)
     return A.definition(a, params.text_document.uri, line, col)
 
 
 @server.feature(lsp.TEXT_DOCUMENT_REFERENCES)
 @_guard
-def references(ls: PpmeLanguageServer, params: lsp.ReferenceParams):
-    a, line, col = _at(ls, params.text_document.uri, params.position)
+async def references(ls: PpmeLanguageServer, params: lsp.ReferenceParams):
+    a, line, col = await _at(ls, params.text_document.uri, params.position)
     return A.references(a, params.text_document.uri, line, col, params.context.include_declaration)
 
 
 @server.feature(lsp.TEXT_DOCUMENT_COMPLETION, lsp.CompletionOptions(trigger_characters=["."]))
 @_guard
-def completion(ls: PpmeLanguageServer, params: lsp.CompletionParams):
+async def completion(ls: PpmeLanguageServer, params: lsp.CompletionParams):
     uri = params.text_document.uri
-    a, line, col = _at(ls, uri, params.position)
+    a, line, col = await _at(ls, uri, params.position)
     items = A.completion(a, line, col, ls.last_good.get(uri))
     return lsp.CompletionList(is_incomplete=False, items=items)
 

@@ -31,6 +31,7 @@ from .. import symbols as S
 from .. import types as T
 from ..diagnostics import Fix, Rule, TextEdit
 from . import Context, Pass
+from .liveness import no_gc
 
 # --------------------------------------------------------------------------- rules
 
@@ -580,9 +581,10 @@ class ResolvePass(Pass):
     def apply(self, ctx: Context) -> None:
         if ctx.program is None:
             return
-        r = Resolver(ctx)
-        ctx.facts["resolve"] = r.table
-        r.run()
+        with no_gc():  # collections would walk the whole IR many times over
+            r = Resolver(ctx)
+            ctx.facts["resolve"] = r.table
+            r.run()
 
 
 class Resolver:

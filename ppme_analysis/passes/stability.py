@@ -27,6 +27,7 @@ from .. import ir
 from ..diagnostics import ERROR, WARNING, Fix, Rule, TextEdit
 from ..scene import POINT, Evaluator, Scene, SceneError, evaluate, ir_text
 from . import Context, Pass
+from .liveness import no_gc
 
 # Real-axis stability interval [-c_max, 0] of each explicit method: forward Euler 2,
 # classical rk4 2.785 (2.78529...). The diffusion limit is c_max/2 · h²/(2·d·D), since the
@@ -471,6 +472,10 @@ class Stability(Pass):
     provides = "ctx.facts['stability']: every time-step and neighbour limit with its values"
 
     def apply(self, ctx: Context) -> None:
+        with no_gc():  # collections would walk the whole IR many times over
+            self._apply(ctx)
+
+    def _apply(self, ctx: Context) -> None:
         facts = {"limits": []}
         ctx.facts["stability"] = facts
         program = ctx.program

@@ -25,6 +25,7 @@ from .. import symbols as S
 from .. import types as T
 from ..diagnostics import Rule
 from . import Context, Pass
+from .liveness import no_gc
 from .resolve import attr_span, sub_expressions
 
 # --------------------------------------------------------------------------- rules
@@ -242,7 +243,8 @@ class TypesPass(Pass):
     def apply(self, ctx: Context) -> None:
         if ctx.program is None or "resolve" not in ctx.facts:
             return
-        Typer(ctx, ctx.facts["resolve"]).run()
+        with no_gc():  # collections would walk the whole IR many times over
+            Typer(ctx, ctx.facts["resolve"]).run()
 
 
 class Typer:

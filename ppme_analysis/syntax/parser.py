@@ -23,6 +23,7 @@ absolute position (1-based line, column in code points, end exclusive).
 
 from __future__ import annotations
 
+import gc
 import os
 import threading
 from fractions import Fraction
@@ -149,6 +150,14 @@ _MASTER = re.compile(
         ]
     )
 )
+# The same tokens with the blanks before them in one match (a third of all matches were
+# blanks alone); the token starts at ``m.start(m.lastindex)``.
+_TOKEN = re.compile(
+    r"[ \t\f]*(?:"
+    + _MASTER.pattern.split("|", 1)[1]
+    + ")"
+)
+_BLANKS = re.compile(r"[ \t\f]*")
 _OPEN = {"LPAR": "RPAR", "LSQB": "RSQB"}
 _CLOSE = ("RPAR", "RSQB")
 
@@ -187,7 +196,6 @@ class PpmeLexer(Lexer):
         stack = parser_state.state_stack
         keywords = self.keywords
         punct = self.punct
-        match = _MASTER.match
         opened = self.open_stack = []
         self.last_real = None
         self.parser_state = parser_state  # for salvaging the finished items after an error
@@ -202,9 +210,13 @@ class PpmeLexer(Lexer):
                 if after is not None and after.lastgroup != "NL":
                     col = m.end() - pos + 1
                     raise _Abort(R.BadIndentation(ir.Span(line, col, line, col + 1), detail="unexpected indentation at the top level"))
+        match = _TOKEN.match
         while pos < end:
             m = match(text, pos)
             if m is None:
+                pos = _BLANKS.match(text, pos).end()
+                if pos >= end:
+                    break
                 col = pos - line_start + 1
                 sp = ir.Span(line, col, line, col + 1)
                 ch = text[pos]
@@ -213,21 +225,19 @@ class PpmeLexer(Lexer):
                 shown = repr(ch)[1:-1] if not ch.isprintable() or ch.isspace() else ch
                 raise _Abort(R.InvalidCharacter(sp, char=shown, codepoint=f"U+{ord(ch):04X}"))
             kind = m.lastgroup
-            value = m.group()
+            pos = m.start(m.lastindex)
+            value = m.group(kind)
             nxt = m.end()
-            if kind == "WS":
-                pos = nxt
-                continue
             col = pos - line_start + 1
             if kind == "NL":
-                nl_line, nl_col = line, col
+                nl_line, nl_col, nl_pos = line, col, pos
                 line += value.count("\n")
                 line_start = pos + value.rfind("\n") + 1
                 pos = nxt
                 if opened:
                     continue
                 line_tokens = 0
-                tok = Tok("_NL", value, nl_line, nl_col, line, nxt - line_start + 1, m.start(), nxt)
+                tok = Tok("_NL", value, nl_line, nl_col, line, nxt - line_start + 1, nl_pos, nxt)
                 yield tok
                 indent_str = value[value.rfind("\n") + 1 :]
                 indent = indent_str.count(" ") + indent_str.count("\t") * 8
@@ -1197,7 +1207,15 @@ def _items(lines: list[str]):
 def parse(text: str) -> tuple[ir.Program | None, list[Diagnostic]]:
     """Parse a whole program. Never raises on bad input."""
     with _lock:
-        return _parse_locked(text)
+        # The cyclic collector would walk the growing IR again and again while it is built
+        # (every node is freed by reference counting anyway): about a quarter of the time.
+        gc_was_on = gc.isenabled()
+        gc.disable()
+        try:
+            return _parse_locked(text)
+        finally:
+            if gc_was_on:
+                gc.enable()
 
 
 def _parse_locked(text: str):

@@ -305,10 +305,6 @@ def analyse(ctx, sites, threshold=2.0, budget=None, options=None, measure=False,
             quick_points=64):
     """(site, Result) for each site whose error exceeds ``threshold`` and that the
     search improves by at least a bit, within the cost budget."""
-    from .errors import bits
-    from .sampling import sample
-    from .search import Search, measure_front
-
     try:
         from ... import scene as scene_mod
 
@@ -318,24 +314,38 @@ def analyse(ctx, sites, threshold=2.0, budget=None, options=None, measure=False,
     options = dict(options or {})
     out = []
     for site in sites:
-        ranges = site_ranges(scene, site) if scene is not None else {
-            n: [-MAXF, MAXF] for n in site.leaves}
-        quick = sample(site.tree, None, quick_points, ranges=ranges)
-        if len(quick) == 0:
-            continue
-        if float(bits(quick.values(site.tree), quick.truth).mean()) <= threshold:
-            continue
-        # a branch threshold on a dimensional input would need a unit: no regimes there
-        s = Search(site.tree, None, ranges=ranges, regimes=not site.dims, **options)
-        r = s.run()
-        # in a program the cheaper of two nearly equal rewrites is the better one
-        r = _within(r, budget, allow_if=not site.dims)
-        if r.bits_after > r.bits_before - 1.0:
-            continue
-        if measure:
-            measure_front(r, s.test.columns)
-        out.append((site, r, ranges))
+        try:
+            found = _analyse_site(site, scene, threshold, budget, options, measure,
+                                  quick_points)
+        except (ValueError, ArithmeticError, RecursionError, KeyError):
+            continue  # an expression the engine cannot model is left alone
+        if found is not None:
+            out.append(found)
     return out
+
+
+def _analyse_site(site, scene, threshold, budget, options, measure, quick_points):
+    from .errors import bits
+    from .sampling import sample
+    from .search import Search, measure_front
+
+    ranges = site_ranges(scene, site) if scene is not None else {
+        n: [-MAXF, MAXF] for n in site.leaves}
+    quick = sample(site.tree, None, quick_points, ranges=ranges)
+    if len(quick) == 0:
+        return None
+    if float(bits(quick.values(site.tree), quick.truth).mean()) <= threshold:
+        return None
+    # a branch threshold on a dimensional input would need a unit: no regimes there
+    s = Search(site.tree, None, ranges=ranges, regimes=not site.dims, **options)
+    r = s.run()
+    # in a program the cheaper of two nearly equal rewrites is the better one
+    r = _within(r, budget, allow_if=not site.dims)
+    if r.bits_after > r.bits_before - 1.0:
+        return None
+    if measure:
+        measure_front(r, s.test.columns)
+    return site, r, ranges
 
 
 def _within(r, budget, allow_if=True):

@@ -170,6 +170,23 @@ class Search:
             keep.append(self.original)
         self.table = {e: self.table[e] for e in keep}
 
+    def specialist(self):
+        """The unexpanded candidate that is strictly best on the most points: a formula
+        right for one regime (the conjugate for b < 0) is worth expanding although its
+        mean error is poor."""
+        cands = [e for e in self.table if e not in self.expanded]
+        if not cands:
+            return None
+        errs = np.stack([self.table[e] for e in self.table])
+        best = errs.min(axis=0)
+        second = np.sort(errs, axis=0)[1] if len(errs) > 1 else best + 1
+        top, count = None, 0
+        for e in cands:
+            wins = int(np.sum((self.table[e] <= best) & (self.table[e] < second - 1.0)))
+            if wins > count:
+                top, count = e, wins
+        return top
+
     def out_of_time(self) -> bool:
         return time.process_time() - self.t_search > self.time_budget
 
@@ -274,6 +291,10 @@ class Search:
             todo = [e for e in self.ranked() if e not in self.expanded][:2]
             if it == 0:  # the input itself first: series forms must not crowd it out
                 todo = list(dict.fromkeys(first + todo))[:3]
+            else:
+                spec = self.specialist()
+                if spec is not None and spec not in todo:
+                    todo.append(spec)
             if not todo or self.out_of_time():
                 break
             for cand in todo:

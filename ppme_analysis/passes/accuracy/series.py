@@ -44,7 +44,8 @@ def _funcs():
         import sympy as sp
 
         _SYM_FUNCS = {
-            "sqrt": sp.sqrt, "cbrt": lambda a: sp.real_root(a, 3) if False else sp.cbrt(a),
+            # principal cube root: right for the positive arguments series are taken at
+            "sqrt": sp.sqrt, "cbrt": sp.cbrt,
             "exp": sp.exp, "expm1": lambda a: sp.exp(a) - 1, "log": sp.log,
             "log1p": lambda a: sp.log(1 + a), "log2": lambda a: sp.log(a, 2),
             "log10": lambda a: sp.log(a, 10), "exp2": lambda a: 2 ** a, "sin": sp.sin,
@@ -194,10 +195,7 @@ def rational_forms(e, seconds: float = 0.5) -> list:
                     continue
                 if t not in out and t != e and size(t) <= 3 * size(e) + 10:
                     out.append(t)
-    except (Timeout, ValueError, TypeError, ZeroDivisionError, RecursionError,
-            sp.PolynomialError if hasattr(sp, "PolynomialError") else ValueError):
-        pass
-    except Exception:  # sympy raises many internal kinds; a failed form is just skipped
+    except Exception:  # a time-out, or one of sympy's many internal errors: no form
         pass
     return out
 
