@@ -186,12 +186,15 @@ class SimulationBase:
                 if not ps.immobile:
                     sc.update_ghosts(name, ("pos",) + tuple(sorted(ps.ghosted)))
 
-    def _sync_grid(self, set_name: str, names=None) -> None:
+    def _sync_grid(self, set_name: str, arrays: dict | None = None) -> None:
         """Before a kernel that applies a grid stencil inline: refresh the halo rows of the
-        grid set's ghosted properties (a no-op on one rank; see ppme_runtime/mpi.py)."""
+        arrays it reads (``{property: array}``, default the set's ghosted properties); a
+        no-op on one rank (see ppme_runtime/mpi.py)."""
         if self.parallel:
             ps = self.scene.sets[set_name]
-            self.scene.exchange.update_grid(ps, sorted(ps.ghosted) if names is None else names)
+            if arrays is None:
+                arrays = {name: ps.arrays[name] for name in ps.ghosted}
+            self.scene.exchange.update_grid(ps, arrays)
 
     def _frame(self, name: str, set_name: str, props) -> None:
         if self.parallel:

@@ -374,26 +374,28 @@ class MPIExchange:
         for nm, v in _unpack(ps, send_names, recv).items():
             ps.arrays[nm][n:n + k] = v
 
-    def update_grid(self, ps: ParticleSet, names) -> None:
-        """Refresh the two halo rows of a slab-decomposed grid set: my first row goes to the
-        rank below (its row after), my last row to the rank above (its row before)."""
+    def update_grid(self, ps: ParticleSet, arrays: dict[str, np.ndarray]) -> None:
+        """Refresh the two halo rows of a slab-decomposed grid set in ``arrays`` (property
+        name -> the array a kernel reads: the set's own or an rk stage buffer laid out like
+        it): my first row goes to the rank below (its row after), my last row to the rank
+        above (its row before)."""
         lo_nb, hi_nb, ny = self.grid_halo[ps.name]
-        names = [nm for nm in names if nm not in ("id", "pos")]  # grid points never move
+        names = sorted(nm for nm in arrays if nm not in ("id", "pos"))  # points never move
         if not names:
             return
         n = ps.n_local
-        ncols = sum(c for _, c in _columns(ps, names))
-        first = _pack(ps, names, np.arange(ny))
-        last = _pack(ps, names, np.arange(n - ny, n))
+        cols = [np.asarray(arrays[nm]) for nm in names]
+        first = np.stack([c[:ny].astype(np.float64) for c in cols], axis=1)
+        last = np.stack([c[n - ny:n].astype(np.float64) for c in cols], axis=1)
         after = np.empty_like(first)
         before = np.empty_like(last)
         self.comm.Sendrecv(first, dest=lo_nb, sendtag=11, recvbuf=after, source=hi_nb, recvtag=11)
         self.comm.Sendrecv(last, dest=hi_nb, sendtag=12, recvbuf=before, source=lo_nb, recvtag=12)
         ps.n_ghost = 2 * ny
-        for nm, v in _unpack(ps, names, np.concatenate([after, before])).items():
-            ps.arrays[nm][n:n + 2 * ny] = v
+        for k, c in enumerate(cols):
+            c[n:n + ny] = after[:, k]
+            c[n + ny:n + 2 * ny] = before[:, k]
         self._account(ps, names, 2 * ny)
-        del ncols
 
     def _account(self, ps: ParticleSet, names, rows: int) -> None:
         self.ghost_bytes += rows * 8 * sum(c for _, c in _columns(ps, names))

@@ -80,7 +80,9 @@ def with_halo_refresh(source: str) -> str:
         m = re.search(r"S\[('[^']+')\]\.grid_shape\[0\]", line)
         if m and "_sync_grid(" not in (out[-1] if out else "") and "_sync_grid(" not in source:
             indent = line[: len(line) - len(line.lstrip())]
-            out.append(f"{indent}self._sync_grid({m.group(1)})\n")
+            # the arrays the kernel reads: the rk stage's ``cur`` buffers when it has them
+            reads = ", cur" if "cur[" in line else ""
+            out.append(f"{indent}self._sync_grid({m.group(1)}{reads})\n")
         out.append(line)
     return "".join(out)
 

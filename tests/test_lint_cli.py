@@ -785,3 +785,27 @@ def test_selecting_a_later_pass_code_runs_that_pass():
         if code not in later:
             assert lint.settings_for("x.ppme", LintConfig(), Layer(select=(code,))).extra_passes() == []
     assert lint.settings_for("x.ppme", LintConfig(), Layer(select=(ALL,))).extra_passes() == []
+
+
+def test_no_pass_crashes_on_cut_or_mutilated_programs():
+    """Every example and bad example, cut at random places and with a line deleted, is
+    linted (lint's passes plus the code generator) without an internal error (P900): a
+    pass that raises on half-written input is a bug even though the linter survives it."""
+    import random
+
+    rng = random.Random(20261213)
+    files = sorted((ROOT / "examples").glob("*.ppme")) + sorted((ROOT / "examples" / "bad").glob("*.ppme"))
+    crashes, count = [], 0
+    for f in files:
+        data = f.read_bytes()
+        lines = data.split(b"\n")
+        variants = [(f"cut at {c}", data[:c]) for c in sorted(rng.sample(range(len(data)), min(6, len(data))))]
+        variants += [(f"line {i + 1} deleted", b"\n".join(lines[:i] + lines[i + 1:]))
+                     for i in rng.sample(range(len(lines)), min(3, len(lines)))]
+        for what, variant in variants:
+            settings = lint.settings_for(str(f), cli=Layer(extend_select=("G",)), show_info=True)
+            result = lint.lint_source(variant, str(f), settings)
+            count += 1
+            crashes += [f"{f.name}, {what}: {d.message}" for d in result.diagnostics if d.code == lint.InternalError.code]
+    assert count > 100
+    assert crashes == []

@@ -67,6 +67,21 @@ def test_every_prefix_gives_diagnostics(scene: pathlib.Path):
             assert [(d.code, d.message) for d in want] == [(d.code, d.message) for d in diags]
 
 
+def test_bad_examples_cut_at_a_few_lines():
+    """The bad examples too (a sample of cuts each, to keep the suite fast)."""
+    for path in sorted((EXAMPLES / "bad").glob("*.ppme")):
+        # One bad example is deliberately not UTF-8; an editor sends what it decoded.
+        text = path.read_bytes().decode("utf-8", "replace")
+        lines = text.split("\n")
+        settings = settings_for(str(path))
+        for k in range(1, 5):
+            cut = len("\n".join(lines[: len(lines) * k // 4]))
+            a = A.analyse(text[:cut], str(path), settings)
+            _check_ranges(A.lsp_diagnostics(a), text[:cut])
+            assert not [d for d in a.diagnostics if d.code == "P900"], (path.name, cut)
+            A.document_symbols(a)
+
+
 def test_bad_directive_is_reported_and_the_rest_still_checked():
     text = (EXAMPLES / "bad" / "L002_unused-param.ppme").read_text(encoding="utf-8")
     text = "# ppme-lint: extend-select = NOPE9\n" + text

@@ -962,6 +962,7 @@ class _Driver:
     """
 
     def __init__(self, lark):
+        from lark.parse_tree_builder import ExpandSingleChild
         from lark.parsers.lalr_analysis import Shift
 
         inner = lark.parser.parser.parser
@@ -970,14 +971,19 @@ class _Driver:
         self.raw_states = table.states
         self.start_states = table.start_states
         self.end_states = table.end_states
-        rows = {}
+        # rows[state][terminal or rule name]: lark's states are small ints, so a list
+        rows: list = [None] * (max(table.states) + 1)
         for state, actions in table.states.items():
             row = {}
             for sym, (action, arg) in actions.items():
                 if action is Shift:
                     row[sym] = arg
                 else:
-                    row[sym] = (len(arg.expansion), arg.origin.name, callbacks[arg])
+                    cb = callbacks[arg]
+                    size = len(arg.expansion)
+                    if size == 1 and type(cb) is ExpandSingleChild:
+                        cb = None  # `?rule` with one child: the child itself, no call
+                    row[sym] = (size, arg.origin.name, cb)
             rows[state] = row
         self.rows = rows
 
@@ -991,6 +997,10 @@ class _Driver:
         end_state = self.end_states[start]
         state_stack = [self.start_states[start]]
         value_stack: list = []
+        push_state = state_stack.append
+        push_value = value_stack.append
+        pop_state = state_stack.pop
+        pop_value = value_stack.pop
         ps = _DriverState(self.conf, state_stack, value_stack)
         tok = None
         for tok in lexer.lex(text, ps):
@@ -1000,18 +1010,22 @@ class _Driver:
                 if act is None:
                     raise _SyntaxStop(tok, {s for s in self.raw_states[state_stack[-1]] if s.isupper()})
                 if type(act) is int:
-                    state_stack.append(act)
-                    value_stack.append(tok)
+                    push_state(act)
+                    push_value(tok)
                     break
                 size, origin, cb = act
-                if size:
+                if size == 1:
+                    pop_state()
+                    if cb is not None:
+                        push_value(cb([pop_value()]))
+                elif size:
                     args = value_stack[-size:]
                     del value_stack[-size:]
                     del state_stack[-size:]
+                    push_value(cb(args))
                 else:
-                    args = []
-                value_stack.append(cb(args))
-                state_stack.append(rows[state_stack[-1]][origin])
+                    push_value(cb([]))
+                push_state(rows[state_stack[-1]][origin])
         if tok is not None and tok.line is not None:
             end = Tok("$END", "", tok.line, tok.column, tok.end_line, tok.end_column, tok.start_pos, tok.end_pos)
         else:
@@ -1029,7 +1043,7 @@ class _Driver:
                 del state_stack[-size:]
             else:
                 args = []
-            value_stack.append(cb(args))
+            value_stack.append(args[0] if cb is None else cb(args))
             state_stack.append(rows[state_stack[-1]][origin])
             if state_stack[-1] == end_state:
                 return value_stack[-1]

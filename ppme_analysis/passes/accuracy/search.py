@@ -354,6 +354,19 @@ class Search:
                         pool.append(e)
             if branched is not None and branched not in pool:
                 pool.append(branched)
+            # report the simplified spelling where it is as accurate on the training set
+            # (within 0.1 bit: (a*b)/b and a differ by a rounding, not by a formula)
+            tidy = []
+            for e in pool:
+                simp = self.simplify(e)
+                if simp != e:
+                    if simp not in self.table:  # seen before, maybe pruned since
+                        self.table[simp] = self.errs(simp)
+                    if self.mean(simp) <= self.mean(e) + 0.1:
+                        e = simp
+                if e not in tidy:
+                    tidy.append(e)
+            pool = tidy
             alts = [self._test_alt(e) for e in pool]
             if all(a.expr != self.original for a in alts):
                 alts.append(orig)

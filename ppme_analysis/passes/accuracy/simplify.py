@@ -52,7 +52,8 @@ class Simplifier:
             return hit
         orig = e
         e = self._fixpoint(e, budget)
-        self.memo[orig] = e
+        if budget[0] > 0:  # a result cut short by the budget is not the fixpoint: no memo
+            self.memo[orig] = e
         return e
 
     def _fixpoint(self, e, budget):
