@@ -611,10 +611,10 @@ class MPIGridStencil:
             recv_hi = np.empty_like(send_down)
             self.comm.Sendrecv(send_down, dest=lo_nb, sendtag=2 * a + 1, recvbuf=recv_hi,
                                source=hi_nb, recvtag=2 * a + 1)
-            _MPI_null = _MPI().PROC_NULL
-            if lo_nb != _MPI_null:
+            proc_null = _MPI().PROC_NULL  # a physical side: nothing received
+            if lo_nb != proc_null:
                 P[lo_halo] = recv_lo
-            if hi_nb != _MPI_null:
+            if hi_nb != proc_null:
                 P[hi_halo] = recv_hi
             self.halo_bytes += send_up.nbytes + send_down.nbytes
         return P
@@ -968,20 +968,28 @@ def report_balance(sim) -> float:
     return imb
 
 
-def local_snapshot(sim, path, set_name: str, prop) -> Path:
-    """``SimulationBase.snapshot`` under MPI (``ppme run`` calls it on rank 0 only, so it
-    cannot gather): a PNG of this rank's part, its owned grid block without the halo rows."""
+def local_snapshot(sim, path, set_name: str, prop) -> Path | None:
+    """``SimulationBase.snapshot`` under MPI (collective): every rank's owned particles are
+    gathered to rank 0 in id order, which writes one PNG of the whole set."""
+    from types import SimpleNamespace
+
     from .output import write_png
 
     ps = sim.scene.sets[set_name]
-    shape = ps.grid_shape
+    n = ps.n_local
+    mine = (ps.arrays["pos"][:n].copy(), ps.arrays["id"][:n].copy(),
+            None if prop is None else np.asarray(ps.arrays[prop][:n]).copy())
+    parts = sim.comm.gather(mine, root=0)
+    if sim.rank != 0:
+        return None
+    ids = np.concatenate([p[1] for p in parts])
+    order = np.argsort(ids, kind="stable")
+    arrays = {"pos": np.concatenate([p[0] for p in parts])[order]}
+    if prop is not None:
+        arrays[prop] = np.concatenate([p[2] for p in parts])[order]
     block = getattr(sim.scene.exchange, "grid_blocks", {}).get(set_name)
-    try:
-        if block is not None:
-            ps.grid_shape = block[2]
-        write_png(path, ps, prop, sim.scene.domain,
-                  title=f"{sim.name} {set_name} step {sim.step} (rank {sim.rank} of "
-                        f"{sim.comm.Get_size()})")
-    finally:
-        ps.grid_shape = shape
+    whole = SimpleNamespace(name=ps.name, dim=ps.dim, n_local=int(ids.size), arrays=arrays,
+                            grid_shape=block[0] if block is not None else ps.grid_shape)
+    write_png(path, whole, prop, sim.scene.domain,
+              title=f"{sim.name} {set_name} step {sim.step} ({sim.comm.Get_size()} ranks)")
     return Path(path)

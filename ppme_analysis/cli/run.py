@@ -157,6 +157,8 @@ def main(argv=None, prog: str = "ppme run") -> int:
     steps = a.steps if a.steps is not None else sim.default_steps()
     setup = time.perf_counter() - t0
     n_particles = sum(ps.n_local for ps in sim.scene.sets.values() if not ps.immobile)
+    if comm is not None:
+        n_particles = comm.allreduce(n_particles)  # every rank's own particles
     say(f"{name}: {n_particles} particles, {steps} steps of dt = {sim.dt:g} "
         f"(set up and compiled in {setup:.1f} s)", file=sys.stderr)
     t1 = time.perf_counter()
@@ -170,12 +172,14 @@ def main(argv=None, prog: str = "ppme run") -> int:
         return 1
     wall = time.perf_counter() - t1
     rate = n_particles * steps / wall if wall > 0 else math.inf
-    removed = {k: ps.removed for k, ps in sim.scene.sets.items() if ps.removed}
+    removed = {k: ps.removed if comm is None else comm.allreduce(ps.removed)
+               for k, ps in sim.scene.sets.items()}
+    removed = {k: v for k, v in removed.items() if v}
     say(f"{steps} steps in {wall:.2f} s: {steps / max(wall, 1e-9):.1f} steps/s, "
         f"{rate:.3g} particle-steps/s" + (f"; removed at open sides: {removed}" if removed else ""),
         file=sys.stderr)
-    if not a.no_png and rank == 0:
-        png = sim.snapshot(out / f"{name}.png")
+    if not a.no_png:
+        png = sim.snapshot(out / f"{name}.png")  # collective under MPI (gathers to rank 0)
         if png is not None:
             say(f"wrote {out}/ (VTK frames, CSV observables, {png.name})", file=sys.stderr)
     return 0

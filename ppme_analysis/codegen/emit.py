@@ -1051,6 +1051,9 @@ class ModuleGen:
                 name = f"A_{ascii_name(s.set)}_{ascii_name(eq.target)}"
                 if name in k.args.items:
                     k.args.items[name] = f"cur[{eq.target!r}]"
+        if grid_loop:
+            # under MPI: the halo rows of what the stencil reads (a no-op on one rank)
+            driver.lines.add(f"self._sync_grid({s.set!r}{', cur' if fused else ''})")
         driver.lines.add(k.call())
         return out
 
