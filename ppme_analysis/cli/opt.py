@@ -33,8 +33,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--samples", type=int, default=256, help="training points (default 256)")
     p.add_argument("--test-samples", type=int, default=1024, help="points for the figures")
-    p.add_argument("--time", type=float, default=8.0, help="search time budget per "
-                   "expression, seconds (default 8)")
+    p.add_argument("--time", type=float, default=8.0, help="search budget per expression, "
+                   "CPU seconds, sampling not included (default 8)")
     p.add_argument("--no-measure", action="store_true",
                    help="skip the numba-measured cost (ns per evaluation)")
     p.add_argument("--write", action="store_true", help="--accuracy: rewrite the file")

@@ -2,7 +2,8 @@
 
 The static cost sums per-operation weights over the distinct sub-terms (a compiler shares
 common sub-expressions). The weights are rough cycle counts of x86-64 libm calls; they
-only need to order candidates. The measured cost compiles the candidate with numba and
+only need to order candidates (``fma`` counts 8: the generated numba code has no fma
+intrinsic and emulates it with error-free transformations). The measured cost compiles the candidate with numba and
 times it over the samples: nanoseconds per evaluation.
 """
 
@@ -15,7 +16,7 @@ import numpy as np
 from .expr import CALLS, free_vars
 
 WEIGHTS = {
-    "+": 1, "-": 1, "neg": 1, "*": 1, "/": 4, "fabs": 1, "fma": 2, "sqrt": 6, "cbrt": 25,
+    "+": 1, "-": 1, "neg": 1, "*": 1, "/": 4, "fabs": 1, "fma": 8, "sqrt": 6, "cbrt": 25,
     "exp": 20, "expm1": 25, "log": 20, "log1p": 25, "log2": 20, "log10": 22, "exp2": 20,
     "pow": 45, "hypot": 15, "sin": 25, "cos": 25, "tan": 35, "asin": 30, "acos": 30,
     "atan": 30, "atan2": 35, "sinh": 30, "cosh": 30, "tanh": 30, "asinh": 35, "acosh": 35,
@@ -113,12 +114,12 @@ def measured_ns(e, columns: dict, repeats: int = 5, min_points: int = 20000) -> 
     names = sorted(columns) or []
     names = [n for n in names if n in free_vars(e)] or names[:1]
     src = numba_source(e, names)
-    ns = {"math": math, "np": np, "_fma": njit(_fma_py)}
+    ns = {"math": math, "np": np, "_fma": njit(error_model="numpy")(_fma_py)}
     exec(src, ns)
-    f = njit(ns["f"])
+    f = njit(error_model="numpy")(ns["f"])
     ns["f"] = f
     exec(_KERNEL.format(args=", ".join(f"cols[{i}, i]" for i in range(len(names)))), ns)
-    kernel = njit(ns["kernel"])
+    kernel = njit(error_model="numpy")(ns["kernel"])
     n0 = len(next(iter(columns.values())))
     reps = max(1, -(-min_points // max(n0, 1)))
     cols = np.ascontiguousarray(np.stack([np.tile(columns[n], reps) for n in names]))
@@ -139,9 +140,9 @@ def measured_values(e, columns: dict) -> np.ndarray:
     from numba import njit
 
     names = sorted(columns)
-    ns = {"math": math, "np": np, "_fma": njit(_fma_py)}
+    ns = {"math": math, "np": np, "_fma": njit(error_model="numpy")(_fma_py)}
     exec(numba_source(e, names), ns)
-    f = njit(ns["f"])
+    f = njit(error_model="numpy")(ns["f"])
     return np.array([f(*(float(columns[n][i]) for n in names))
                      for i in range(len(columns[names[0]]))])
 

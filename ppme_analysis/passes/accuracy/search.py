@@ -141,6 +141,8 @@ class Search:
             self.add(s)
 
     def mean(self, e) -> float:
+        if e not in self.table:  # a pruned or oversized candidate asked for by the end
+            self.table[e] = self.errs(e)
         return float(self.table[e].mean())
 
     def ranked(self):
