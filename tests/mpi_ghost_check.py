@@ -13,7 +13,7 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
-from ppme_runtime import Domain, ParticleSet, Scene, brute_force_pairs
+from ppme_runtime import Domain, ParticleSet, PropSpec, Scene, brute_force_pairs
 from ppme_runtime.mpi import Decomposition, MPIExchange
 
 
@@ -36,7 +36,7 @@ def main():
     n = 1500
     pos = rng.uniform(dom.lo, dom.hi, size=(n, 3))
     cutoff, skin = 0.9, 0.3
-    ps = ParticleSet("p", 3, {"q": __import__("ppme_runtime").PropSpec()}, pos, ghosted=("q",))
+    ps = ParticleSet("p", 3, {"q": PropSpec()}, pos, ghosted=("q",))
     ps.arrays["q"][:n] = ps.arrays["id"][:n] * 0.5
     scene = Scene(dom)
     scene.add_set(ps)

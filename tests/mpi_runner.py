@@ -99,6 +99,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pidfile", default=None, help="write PIDFILE.RANK once stepping")
     ap.add_argument("--nan-at", type=int, default=None, help="poison a velocity at this step")
     ap.add_argument("--nan-rank", type=int, default=1)
+    ap.add_argument("--raise-at", type=int, default=None,
+                    help="raise an error on rank --nan-rank only, at this step")
     ap.add_argument("--threshold", type=float, default=None, help="rebalance threshold")
     ap.add_argument("--timing", action="store_true", help="time the steps only")
     a = ap.parse_args(argv)
@@ -165,6 +167,8 @@ def main(argv=None) -> int:
                 if a.nan_at is not None and sim.step + 1 == a.nan_at and rank == a.nan_rank:
                     ps = sim.scene.sets[mobile]
                     ps.arrays[sim.state[mobile][-1]][ps.n_local // 2] = np.nan
+                if a.raise_at is not None and sim.step + 1 == a.raise_at and rank == a.nan_rank:
+                    raise RuntimeError(f"deliberate failure on rank {rank} only")
                 sim.step_once()
                 record()
     except FloatingPointError as e:  # NonFiniteError: the same on every rank

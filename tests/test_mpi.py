@@ -27,6 +27,7 @@ pytestmark = pytest.mark.mpi
 HERE = Path(__file__).resolve().parent
 RUNNER = HERE / "mpi_runner.py"
 GHOSTS = HERE / "mpi_ghost_check.py"
+GRIDS = HERE / "mpi_grid_check.py"
 
 
 def _mpiexec() -> str | None:
@@ -227,6 +228,20 @@ def test_ghost_layers_match_brute_force(ranks, boundaries, work):
 
 
 @needs_mpi
+@pytest.mark.parametrize("ranks,boundaries,shape", [(2, "wall,wall", "40x30"),
+                                                    (4, "wall,periodic", "40x30"),
+                                                    (3, "periodic,open,periodic", "12x10x8")])
+def test_grid_stencil_blocks_match_the_whole_grid(ranks, boundaries, shape, work):
+    """MPIGridStencil (halo exchange + the same formulas) equals GridStencil bit for bit,
+    one-sided stencils at physical sides included."""
+    p = subprocess.run([MPIEXEC, "-n", str(ranks), sys.executable, str(GRIDS), boundaries, shape],
+                       capture_output=True, text=True, timeout=120, env=_env(), cwd=work)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert p.stdout.startswith(f"OK ranks={ranks}"), p.stdout
+    assert int(p.stdout.split("halo_bytes=")[1]) > 0
+
+
+@needs_mpi
 def test_nonfinite_on_one_rank_stops_all_ranks_with_the_same_message(work):
     out = work / "nan.npz"
     p = subprocess.run([MPIEXEC, "-n", "2", sys.executable, str(RUNNER), "lennard_jones",
@@ -270,6 +285,20 @@ def test_killing_one_rank_stops_the_run_on_all_ranks(work):
         for _ in range(50):
             os.kill(pids[0], 0)
             time.sleep(0.1)
+
+
+@needs_mpi
+def test_an_error_on_one_rank_aborts_every_rank(work):
+    """An uncaught exception on one rank must not leave the other waiting in a collective:
+    the job aborts (MPI_Abort) with the traceback shown."""
+    t0 = time.monotonic()
+    p = subprocess.run([MPIEXEC, "-n", "2", sys.executable, str(RUNNER), "lennard_jones",
+                        "--steps", "100000", "--raise-at", "5", "--nan-rank", "1",
+                        "--out", str(work / "raise.npz")],
+                       capture_output=True, text=True, timeout=120, env=_env(), cwd=work)
+    assert p.returncode != 0
+    assert "deliberate failure on rank 1 only" in p.stderr
+    assert time.monotonic() - t0 < 60  # far less than 100000 steps
 
 
 @needs_mpi
