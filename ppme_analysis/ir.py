@@ -58,28 +58,38 @@ class Node:
 
     def children(self) -> Iterator["Node"]:
         """The direct child nodes, in source order."""
+        return iter(self._child_list())
+
+    def _child_list(self) -> list["Node"]:
+        # a list built in one go: cheaper than a generator for walk(), which runs a lot
         names = _CHILD_FIELDS.get(type(self))
         if names is None:
             names = _CHILD_FIELDS[type(self)] = tuple(
                 f.name for f in fields(self) if f.name not in ("span", "ann"))
+        out = []
         for name in names:
             v = getattr(self, name)
             if isinstance(v, Node):
-                yield v
+                out.append(v)
             elif isinstance(v, tuple):
                 for x in v:
                     if isinstance(x, Node):
-                        yield x
+                        out.append(x)
                     elif isinstance(x, tuple):
-                        yield from (y for y in x if isinstance(y, Node))
+                        out.extend(y for y in x if isinstance(y, Node))
+        return out
 
     def walk(self) -> Iterator["Node"]:
         """Pre-order traversal without recursion (programs may nest deeply)."""
         stack = [self]
+        pop, extend = stack.pop, stack.extend
         while stack:
-            n = stack.pop()
+            n = pop()
             yield n
-            stack.extend(reversed(list(n.children())))
+            kids = n._child_list()
+            if kids:
+                kids.reverse()
+                extend(kids)
 
 
 # --------------------------------------------------------------------------- units

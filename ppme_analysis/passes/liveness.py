@@ -361,12 +361,17 @@ class _ModelBuilder:
         if e is None:
             return
         m = self.m
+        BinOp, Name, Attr = ir.BinOp, ir.Name, ir.Attr
         stack = [(e, env, 0)]  # node, scope, number of enclosing reductions
         while stack:
             n, en, rd = stack.pop()
-            if isinstance(n, ir.Name):
+            c = type(n)
+            if c is BinOp:  # the most common inner node (the IR has no subclasses)
+                stack.append((n.right, en, rd))
+                stack.append((n.left, en, rd))
+            elif c is Name:
                 self._resolve_name(n, en)
-            elif isinstance(n, ir.Attr):
+            elif c is Attr:
                 if self._attr(n, en) is None:
                     stack.append((n.value, en, rd))
             elif isinstance(n, ir.Reduction):

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from .. import ir
 from ..diagnostics import INFO, WARNING, Rule
 from . import Context, Pass
-from .liveness import SceneModel, expr_children, expr_walk, no_gc, scene_model
+from .liveness import _EXPR_KIDS, SceneModel, expr_children, expr_walk, no_gc, scene_model
 
 EXPENSIVE = frozenset(
     "sqrt cbrt exp expm1 log log1p log2 log10 pow hypot sin cos tan asin acos atan atan2 "
@@ -462,16 +462,22 @@ class _Operators:
         intern = self.intern
         bindings = m.bindings
         empty = frozenset()
-        stack = [(e, False)]
+        kids_of = _EXPR_KIDS
+        Attr = ir.Attr
+        # (node, None) on the way down; (node, its children) on the way up
+        stack = [(e, None)]
         while stack:
-            n, done = stack.pop()
+            n, kids = stack.pop()
             t = type(n)
-            if not done:
-                stack.append((n, True))
-                if t is ir.Attr and id(n) in sym:
+            if kids is None:
+                if t is Attr and id(n) in sym:
+                    stack.append((n, ()))
                     continue  # a property access is a leaf
-                for c in expr_children(n):
-                    stack.append((c, False))
+                f = kids_of.get(t)
+                kids = f(n) if f is not None else expr_children(n)
+                stack.append((n, kids))
+                for c in kids:
+                    stack.append((c, None))
                 continue
             syms = sym.get(id(n))
             if syms is not None:  # a name or a property access: a leaf
@@ -481,7 +487,7 @@ class _Operators:
                         lv = bindings[x[1]].level
                         if lv > dep:
                             dep = lv
-                if t is ir.Attr:
+                if t is Attr:
                     tag = ("a", n.attr, n.value.id)
                 else:
                     tag = ("n", n.id)
@@ -491,7 +497,7 @@ class _Operators:
             pure, diff, cost, dep = True, False, 0, -1
             reads = empty
             keys = []
-            for c in expr_children(n):
+            for c in kids:
                 k = out.get(id(c))
                 if k is None:
                     continue

@@ -1207,22 +1207,29 @@ class Resolver:
         """Resolve every name in ``e`` (iteratively: expressions may nest deeply)."""
         if e is None:
             return
+        Name, Attr, Call, Reduction, Num, BinOp, Expr = ir.Name, ir.Attr, ir.Call, ir.Reduction, ir.Num, ir.BinOp, ir.Expr
         stack: list[tuple[ir.Node, Where]] = [(e, w)]
         while stack:
             node, where = stack.pop()
-            if isinstance(node, ir.Name):
+            c = type(node)  # exact types (the IR has no subclasses of them): no isinstance chain
+            if c is BinOp:  # the most common inner node
+                if isinstance(node.right, Expr):
+                    stack.append((node.right, where))
+                if isinstance(node.left, Expr):
+                    stack.append((node.left, where))
+            elif c is Name:
                 self.name_value(node, where)
-            elif isinstance(node, ir.Attr):
-                if isinstance(node.value, ir.Name):
+            elif c is Attr:
+                if type(node.value) is Name:
                     if not self.attr(node, where):
                         self.name_value(node.value, where)
                 else:
                     stack.append((node.value, where))
-            elif isinstance(node, ir.Call):
+            elif c is Call:
                 stack.extend(reversed(self.call(node, where)))
-            elif isinstance(node, ir.Reduction):
+            elif c is Reduction:
                 stack.extend(reversed(self.reduction(node, where)))
-            elif isinstance(node, ir.Num):
+            elif c is Num:
                 continue
             else:
                 stack.extend((c, where) for c in reversed(sub_expressions(node)))

@@ -442,13 +442,26 @@ def _statements(stmts):
             yield from _statements(st.orelse)
 
 
+def _sub_statements(n: ir.Node):
+    """The statements directly inside ``n``, in source order (the children of ``n`` that
+    are statements, without building the others)."""
+    c = type(n)
+    if c is ir.If:
+        return n.body + n.orelse
+    if c is ir.Foreach or c is ir.Every or c is ir.Integrate or c is ir.Init or c is ir.Timeloop:
+        return n.body
+    if c is ir.Let or c is ir.Assign or c is ir.Equation or c is ir.Print or c is ir.Output:
+        return ()
+    return [x for x in n.children() if isinstance(x, (ir.Stmt, ir.Decl))]
+
+
 def _neighbour_loops(program: ir.Program) -> list[_Loop]:
     out = []
     for t in program.of(ir.Timeloop):
         stack: list[tuple[ir.Node, ir.Foreach | None]] = [(t, None)]
         while stack:
             node, outer = stack.pop()
-            for c in node.children():
+            for c in _sub_statements(node):
                 if isinstance(c, ir.Foreach) and c.neighbours_of:
                     out.append(_Loop(outer, c, program))
                     stack.append((c, outer))
@@ -460,7 +473,17 @@ def _neighbour_loops(program: ir.Program) -> list[_Loop]:
 
 
 def _integrators(program: ir.Program) -> list[ir.Integrate]:
-    return [n for t in program.of(ir.Timeloop) for n in t.walk() if isinstance(n, ir.Integrate)]
+    """Every integrator block, in source order. Only statements can hold one, so the walk
+    does not descend into expressions (nine tenths of the nodes)."""
+    out = []
+    for t in program.of(ir.Timeloop):
+        stack: list[ir.Node] = [t]
+        while stack:
+            n = stack.pop()
+            if isinstance(n, ir.Integrate):
+                out.append(n)
+            stack.extend(reversed([c for c in _sub_statements(n) if isinstance(c, ir.Stmt)]))
+    return out
 
 
 # --------------------------------------------------------------------------- the pass

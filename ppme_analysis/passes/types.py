@@ -26,7 +26,7 @@ from .. import types as T
 from ..diagnostics import Rule
 from . import Context, Pass
 from .liveness import no_gc
-from .resolve import attr_span, sub_expressions
+from .resolve import _EXPR_CHILDREN, attr_span
 
 # --------------------------------------------------------------------------- rules
 
@@ -450,18 +450,51 @@ class Typer:
         """Type ``e`` and everything in it, bottom-up without recursion."""
         if e is None:
             return None
+        kids_of = _EXPR_CHILDREN
+        Expr = ir.Expr
+        rule = self._type_rules
+        if rule is None:
+            rule = self._type_rules = {
+                ir.Num: self.num, ir.Name: self.name, ir.Attr: self.attr, ir.Unary: self.unary,
+                ir.BinOp: self.binop, ir.Call: self.call, ir.Diff: self.diff,
+                ir.Reduction: self.reduction, ir.IfExp: self.ifexp,
+            }
         stack: list[tuple[ir.Node, bool]] = [(e, False)]
         while stack:
             n, ready = stack.pop()
             if not ready:
                 stack.append((n, True))
-                stack.extend((c, False) for c in sub_expressions(n))
+                get = kids_of.get(type(n))
+                for c in (get(n) if get is not None else n.children()):
+                    if isinstance(c, Expr):
+                        stack.append((c, False))
                 continue
-            if isinstance(n, ir.Expr):
+            f = rule.get(type(n))  # by exact type: one dict look-up, not a chain of isinstance
+            if f is not None:
+                t = f(n)
+            elif isinstance(n, Expr):
                 t = self.type_of(n)
-                if t is not None:
-                    n.ann["type"] = t
+            else:
+                continue
+            if t is not None:
+                n.ann["type"] = t
         return e.ann.get("type")
+
+    _type_rules = None
+
+    @staticmethod
+    def num(n: ir.Num) -> T.Type:
+        if isinstance(n.value, int) and not isinstance(n.value, bool) and n.unit is None:
+            return T.INTEGER_T
+        return T.SCALAR_T
+
+    @staticmethod
+    def name(n: ir.Name) -> T.Type | None:
+        ann = n.ann
+        sym = ann.get("symbol")
+        if sym is None or ann.get("misused"):
+            return None
+        return sym.type
 
     def type_of(self, n: ir.Expr) -> T.Type | None:
         if isinstance(n, ir.Num):

@@ -1,8 +1,10 @@
 """Source text -> IR (``ppme_analysis.ir``), with a span on every node.
 
-The grammar is ``ppme.lark``; lark builds its LALR(1) table (cached on disk, see
-``_cache_file``) and the per-rule callbacks, which lower straight to IR nodes (an inline
-transformer: no parse tree is kept). Three pieces are ours, for speed and for messages:
+The grammar is ``ppme.lark``; lark builds its LALR(1) table and the per-rule callbacks,
+which lower straight to IR nodes (an inline transformer: no parse tree is kept). The table
+and a description of each callback are cached on disk (see ``_tables``), so a process that
+finds the cache never imports lark (a quarter of a cold ``ppme-lint``). Three pieces are
+ours, for speed and for messages:
 
 - ``PpmeLexer``: one master regex per token, contextual keywords decided from the
   parser state (as lark's contextual lexer does), INDENT/DEDENT, nesting limits; a test
@@ -24,17 +26,15 @@ absolute position (1-based line, column in code points, end exclusive).
 from __future__ import annotations
 
 import gc
+import marshal
 import os
+import sys
 import threading
+import zlib
 from fractions import Fraction
 from pathlib import Path
 
 import re
-
-from lark import Lark, Transformer, Tree
-from lark.lexer import Lexer
-from lark.exceptions import UnexpectedInput, UnexpectedToken
-from lark.lexer import PatternStr
 
 from .. import ir
 from ..ir import IfExp
@@ -137,33 +137,24 @@ class Tok:
 _SUPERSCRIPTS = "⁰¹²³⁴⁵⁶⁷⁸⁹"
 # Mirrors the terminals of ppme.lark (the grammar stays the reference: its literal
 # terminals are looked up by value when the lexer is built, and tests compare both).
-_MASTER = re.compile(
-    "|".join(
-        [
-            r"(?P<WS>[ \t\f]+)",
-            r"(?P<NL>(?:(?:#[^\n]*)?\r?\n[\t ]*)+)",
-            r"(?P<NUMBER>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)",
-            rf"(?P<WORD>(?:[^\W\d{_SUPERSCRIPTS}]|_)[^\W{_SUPERSCRIPTS}]*)",
-            r'(?P<STRING>"(?:[^"\\\n]|\\.)*")',
-            rf"(?P<SUPERSCRIPT>⁻?[{_SUPERSCRIPTS}]+)",
-            r"(?P<PUNCT>\*\*|\+=|-=|\*=|/=|<=|>=|==|!=|->|∇²|∇·|[-+*/^<>=()\[\],:.·×≤≥≠∇∂√])",
-        ]
-    )
-)
-# The same tokens with the blanks before them in one match (a third of all matches were
-# blanks alone); the token starts at ``m.start(m.lastindex)``.
-_TOKEN = re.compile(
-    r"[ \t\f]*(?:"
-    + _MASTER.pattern.split("|", 1)[1]
-    + ")"
-)
+_TOKEN_ALTERNATIVES = "|".join([
+    r"(?P<NL>(?:(?:#[^\n]*)?\r?\n[\t ]*)+)",
+    r"(?P<NUMBER>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)",
+    rf"(?P<WORD>(?:[^\W\d{_SUPERSCRIPTS}]|_)[^\W{_SUPERSCRIPTS}]*)",
+    r'(?P<STRING>"(?:[^"\\\n]|\\.)*")',
+    rf"(?P<SUPERSCRIPT>⁻?[{_SUPERSCRIPTS}]+)",
+    r"(?P<PUNCT>\*\*|\+=|-=|\*=|/=|<=|>=|==|!=|->|∇²|∇·|[-+*/^<>=()\[\],:.·×≤≥≠∇∂√])",
+])
+# One token with the blanks (WS) before it in one match: a third of all matches were
+# blanks alone. The token starts at ``m.start(m.lastindex)``.
+_TOKEN = re.compile(r"[ \t\f]*(?:" + _TOKEN_ALTERNATIVES + ")")
 _BLANKS = re.compile(r"[ \t\f]*")
 _OPEN = {"LPAR": "RPAR", "LSQB": "RSQB"}
 _CLOSE = ("RPAR", "RSQB")
 
 
-class PpmeLexer(Lexer):
-    """The lexer lark drives (interface 2: it sees the parser state).
+class PpmeLexer:
+    """The lexer the driver runs (lark's interface 2: it sees the parser state).
 
     One master-regex match per token. Keywords are contextual as with lark's contextual
     lexer: a word is a keyword only where the parser accepts that keyword, otherwise a
@@ -174,13 +165,9 @@ class PpmeLexer(Lexer):
 
     __future_interface__ = 2
 
-    def __init__(self, lexer_conf):
-        self.keywords: dict[str, str] = {}
-        self.punct: dict[str, str] = {}
-        for t in lexer_conf.terminals:
-            if isinstance(t.pattern, PatternStr):
-                v = t.pattern.value
-                (self.keywords if v.isidentifier() else self.punct)[v] = t.name
+    def __init__(self, keywords: dict[str, str], punct: dict[str, str]):
+        self.keywords = keywords  # literal terminals: word -> terminal name
+        self.punct = punct  # and the other literals
         self.line0 = 0
         self.top_level = True  # parsing items (not an expression): the first line starts at column 1
         self.open_stack: list[Tok] = []
@@ -204,9 +191,9 @@ class PpmeLexer(Lexer):
         line_start = pos  # index of the first character of the current line
         line_tokens = 0
         if self.top_level:
-            m = _MASTER.match(text, pos)
-            if m is not None and m.lastgroup == "WS":
-                after = _MASTER.match(text, m.end())
+            m = _BLANKS.match(text, pos)
+            if m.end() > pos:
+                after = _TOKEN.match(text, m.end())
                 if after is not None and after.lastgroup != "NL":
                     col = m.end() - pos + 1
                     raise _Abort(R.BadIndentation(ir.Span(line, col, line, col + 1), detail="unexpected indentation at the top level"))
@@ -259,27 +246,31 @@ class PpmeLexer(Lexer):
             line_tokens += 1
             if line_tokens > MAX_LINE_TOKENS:
                 raise _Abort(R.StatementTooLong(ir.Span(line, col, line, col + len(value)), limit=MAX_LINE_TOKENS))
-            acc = states[stack[-1]]
             if kind == "WORD":
+                acc = states[stack[-1]]
                 typ = keywords.get(value)
                 if typ is None or typ not in acc:
                     if typ is None or "NAME" in acc or "FUNC" in acc:
                         typ = "FUNC" if nxt < end and text[nxt] == "(" and "FUNC" in acc else "NAME"
+                tok = Tok(typ, value, line, col, line, col + nxt - pos, pos, nxt)
             elif kind == "PUNCT":
                 typ = punct[value]
-            elif kind == "NUMBER":
-                typ = "INT" if "INT" in acc and "NUMBER" not in acc and value.isdigit() else "NUMBER"
+                tok = Tok(typ, value, line, col, line, col + nxt - pos, pos, nxt)
+                if typ in _OPEN:
+                    opened.append(tok)
+                    if len(opened) > MAX_PAREN_DEPTH:
+                        raise _Abort(R.NestingTooDeep(_tok_span(tok), limit=MAX_PAREN_DEPTH, what="open brackets"))
+                elif typ in _CLOSE:
+                    if opened and _OPEN[opened[-1].type] == typ:
+                        opened.pop()
+                    # a stray or mismatched bracket is left to the parser to reject
             else:
-                typ = kind
-            tok = Tok(typ, value, line, col, line, col + len(value), pos, nxt)
-            if typ in _OPEN:
-                opened.append(tok)
-                if len(opened) > MAX_PAREN_DEPTH:
-                    raise _Abort(R.NestingTooDeep(_tok_span(tok), limit=MAX_PAREN_DEPTH, what="open brackets"))
-            elif typ in _CLOSE:
-                if opened and _OPEN[opened[-1].type] == typ:
-                    opened.pop()
-                # a stray or mismatched bracket is left to the parser to reject
+                if kind == "NUMBER":
+                    acc = states[stack[-1]]
+                    typ = "INT" if "INT" in acc and "NUMBER" not in acc and value.isdigit() else "NUMBER"
+                else:
+                    typ = kind
+                tok = Tok(typ, value, line, col, line, col + nxt - pos, pos, nxt)
             self.last_real = tok
             pos = nxt
             yield tok
@@ -332,13 +323,28 @@ def _superscript_value(s: str) -> int:
     return -v if neg else v
 
 
-class _Lower(Transformer):
-    """Inline LALR callbacks: parse-tree rule -> IR node (children are tokens or IR)."""
+class _Tree:
+    """What lark's Tree is here: the node of a helper rule (``__block_plus_8``), whose
+    children the parent rule's child filter splices in."""
+
+    __slots__ = ("data", "children")
+
+    def __init__(self, data, children):
+        self.data = data
+        self.children = children
+
+
+class _Lower:
+    """Inline LALR callbacks: parse-tree rule -> IR node (children are tokens or IR).
+    lark's transformer protocol: a method per rule (or alias), ``__default__`` for the
+    others."""
 
     def __init__(self):
-        super().__init__(visit_tokens=False)
         self.diags: list[Diagnostic] = []
         self.depth: dict[int, int] = {}
+
+    def __default__(self, data, children, meta):
+        return _Tree(data, children)
 
     # ----------------------------------------------------------------- span helpers
 
@@ -889,7 +895,7 @@ class _Lower(Transformer):
 # --------------------------------------------------------------------------- the parser
 
 
-def _cache_file() -> str | None:
+def _cache_dir() -> str | None:
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     d = os.path.join(base, "ppme")
     try:
@@ -898,24 +904,150 @@ def _cache_file() -> str | None:
             return None
     except OSError:
         return None
+    return d
+
+
+def _cache_file() -> str | None:
+    d = _cache_dir()
     # lark checks the grammar's hash stored in the file, so a stale cache is rebuilt
-    return os.path.join(d, "ppme-grammar.lark-cache")
+    return os.path.join(d, "ppme-grammar.lark-cache") if d else None
 
 
-_lock = threading.RLock()
-_state: dict = {}
+# Bump when the layout of the cached tables changes.
+_TABLES_FORMAT = 2
 
 
-def _get():
-    """The lark parser, built once per process (from the on-disk cache when possible)."""
-    st = _state
-    if st:
-        return st
-    lower = _Lower()
-    grammar = GRAMMAR_PATH.read_text(encoding="utf-8")
+def _tables_file(grammar: str) -> str | None:
+    d = _cache_dir()
+    if d is None:
+        return None
+    key = zlib.crc32(grammar.encode("utf-8"))
+    return os.path.join(d, f"ppme-tables-{_TABLES_FORMAT}-{key:08x}-{len(grammar)}.marshal")
+
+
+def _load_tables(path: str | None, grammar: str) -> dict | None:
+    if path is None:
+        return None
+    try:
+        with open(path, "rb") as fh:
+            tables = marshal.load(fh)
+    except (OSError, EOFError, ValueError, TypeError):
+        return None
+    if not isinstance(tables, dict) or tables.get("grammar") != grammar or tables.get("rules") != _rule_methods():
+        return None
+    return tables
+
+
+def _rule_methods() -> list[str]:
+    """The callbacks ``_Lower`` defines: lark picks a method by a rule's name, so adding
+    or removing one changes the callbacks and makes cached tables stale."""
+    return sorted(k for k, v in vars(_Lower).items() if callable(v))
+
+
+def _save_tables(path: str | None, tables: dict) -> None:
+    if path is None:
+        return
+    tmp = f"{path}.{os.getpid()}.tmp"
+    try:
+        with open(tmp, "wb") as fh:
+            marshal.dump(tables, fh)
+        os.replace(tmp, path)  # atomic: a parallel process reads the old or the new file
+    except (OSError, ValueError):  # ValueError: not plain data (not cached then)
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+
+
+def _callback_spec(f, lower):
+    """lark's callback for one rule as data: the chain of lark's wrappers around a method
+    of ``lower`` or the default tree builder (see ``_callback``, which rebuilds it)."""
+    from functools import partial
+
+    from lark import parse_tree_builder as ptb
+
+    if type(f) is ptb.ExpandSingleChild:
+        return ("expand1", _callback_spec(f.node_builder, lower))
+    if type(f) is ptb.ChildFilterLALR:
+        return ("filter", tuple(tuple(x) for x in f.to_include), f.append_none,
+                _callback_spec(f.node_builder, lower))
+    if type(f) is ptb.ChildFilterLALR_NoPlaceholders:
+        return ("filter", tuple((i, e, 0) for i, e in f.to_include), 0,
+                _callback_spec(f.node_builder, lower))
+    if isinstance(f, partial) and getattr(f.func, "__name__", "") == "default_callback" and len(f.args) == 1:
+        return ("tree", str(f.args[0]))
+    if getattr(f, "__self__", None) is lower and getattr(lower, f.__name__, None) == f:
+        return ("method", f.__name__)
+    raise TypeError(f"unknown lark callback {f!r}")
+
+
+def _callback(spec, lower):
+    """The function a ``_callback_spec`` describes; behaves as lark's wrappers do."""
+    kind = spec[0]
+    if kind == "method":
+        return getattr(lower, spec[1])
+    if kind == "tree":
+        data = spec[1]
+        return lambda children: _Tree(data, children)
+    if kind == "expand1":
+        inner = _callback(spec[1], lower)
+
+        def expand_single_child(children):
+            if len(children) == 1:
+                return children[0]
+            return inner(children)
+
+        return expand_single_child
+    if kind == "filter":
+        _kind, to_include, append_none, inner_spec = spec
+        inner = _callback(inner_spec, lower)
+
+        def child_filter(children):
+            # lark's ChildFilterLALR: placeholders (None) for absent optional parts, the
+            # children of `_rule`s spliced in
+            filtered = []
+            for i, to_expand, add_none in to_include:
+                if add_none:
+                    filtered += [None] * add_none
+                if to_expand:
+                    if filtered:
+                        filtered += children[i].children
+                    else:  # left recursion: reuse the list
+                        filtered = children[i].children
+                else:
+                    filtered.append(children[i])
+            if append_none:
+                filtered += [None] * append_none
+            return inner(filtered)
+
+        return child_filter
+    raise ValueError(f"unknown callback kind {kind!r}")
+
+
+def _build_tables(grammar: str, lower: _Lower) -> tuple[dict, bool]:
+    """lark's LALR table for the grammar, as plain data. Returns (tables, whether they can
+    be cached): a lark callback of an unknown kind is kept as the callable itself."""
+    from lark import Lark
+    from lark.lexer import Lexer, PatternStr
+    from lark.parsers.lalr_analysis import Shift
+
+    literals: dict[str, str | None] = {}
+
+    class _LarkLexer(PpmeLexer, Lexer):
+        # lark builds its lexer from the grammar's terminals; only the literals are kept
+        __future_interface__ = 2
+
+        def __init__(self, lexer_conf):
+            keywords, punct = {}, {}
+            for t in lexer_conf.terminals:
+                if isinstance(t.pattern, PatternStr):
+                    v = t.pattern.value
+                    (keywords if v.isidentifier() else punct)[v] = t.name
+            PpmeLexer.__init__(self, keywords, punct)
+
     opts = dict(
         parser="lalr",
-        lexer=PpmeLexer,
+        lexer=_LarkLexer,
         transformer=lower,
         keep_all_tokens=True,
         maybe_placeholders=True,
@@ -926,9 +1058,77 @@ def _get():
         lark = Lark(grammar, cache=cache or False, **opts)
     except Exception:  # an unwritable or corrupt cache: build in memory
         lark = Lark(grammar, **opts)
-    terms = {t.name: t for t in lark.terminals}
-    lexer = lark.parser.lexer
-    st.update(lark=lark, lower=lower, lexer=lexer, terms=terms, driver=_Driver(lark))
+    for t in lark.terminals:
+        literals[str(t.name)] = str(t.pattern.value) if isinstance(t.pattern, PatternStr) else None
+    inner = lark.parser.parser.parser
+    table = inner.parse_table
+    callbacks = inner.callbacks
+    cacheable = True
+    # rows[state][symbol]: a shift or goto is the next state (an int >= 0); a reduction is
+    # -1 - its index in `reductions`. Small ints and shared names keep the file quick to load.
+    rows = {}
+    reductions: list = []
+    index: dict = {}
+    for state, actions in table.states.items():
+        row = {}
+        for sym, (action, arg) in actions.items():
+            sym = sys.intern(str(sym))  # lark's names are Tokens (str subclasses): plain data
+            if action is Shift:
+                row[sym] = arg
+            else:
+                k = index.get(arg)
+                if k is None:
+                    cb = callbacks[arg]
+                    try:
+                        spec = _callback_spec(cb, lower)
+                    except Exception:
+                        spec, cacheable = ("raw", cb), False
+                    k = index[arg] = len(reductions)
+                    reductions.append((len(arg.expansion), sys.intern(str(arg.origin.name)), spec))
+                row[sym] = -1 - k
+        rows[state] = row
+    lex = lark.parser.lexer
+    tables = dict(
+        grammar=grammar,
+        rules=_rule_methods(),
+        rows=rows,
+        reductions=reductions,
+        start_states={str(k): v for k, v in table.start_states.items()},
+        end_states={str(k): v for k, v in table.end_states.items()},
+        keywords={str(k): str(v) for k, v in lex.keywords.items()},
+        punct={str(k): str(v) for k, v in lex.punct.items()},
+        literals=literals,
+    )
+    return tables, cacheable
+
+
+_lock = threading.RLock()
+_state: dict = {}
+
+
+def _get():
+    """The parser, built once per process: from the cached tables when they are there and
+    for this grammar, else from lark (which then writes them)."""
+    st = _state
+    if st:
+        return st
+    grammar = GRAMMAR_PATH.read_text(encoding="utf-8")
+    path = _tables_file(grammar)
+    lower = _Lower()
+    tables = _load_tables(path, grammar)
+    driver = None
+    if tables is not None:
+        try:
+            driver = _Driver(tables, lower)
+        except Exception:  # tables of another version of this module: rebuild them
+            driver = None
+    if driver is None:
+        tables, cacheable = _build_tables(grammar, lower)
+        driver = _Driver(tables, lower)
+        if cacheable:
+            _save_tables(path, tables)
+    lexer = PpmeLexer(tables["keywords"], tables["punct"])
+    st.update(lower=lower, lexer=lexer, terms=tables["literals"], driver=driver)
     return st
 
 
@@ -961,34 +1161,27 @@ class _Driver:
     linter's time on a long program.
     """
 
-    def __init__(self, lark):
-        from lark.parse_tree_builder import ExpandSingleChild
-        from lark.parsers.lalr_analysis import Shift
-
-        inner = lark.parser.parser.parser
-        table = inner.parse_table
-        callbacks = inner.callbacks
-        self.raw_states = table.states
-        self.start_states = table.start_states
-        self.end_states = table.end_states
+    def __init__(self, tables: dict, lower: _Lower):
+        self.start_states = tables["start_states"]
+        self.end_states = tables["end_states"]
         # rows[state][terminal or rule name]: lark's states are small ints, so a list
-        rows: list = [None] * (max(table.states) + 1)
-        for state, actions in table.states.items():
-            row = {}
-            for sym, (action, arg) in actions.items():
-                if action is Shift:
-                    row[sym] = arg
-                else:
-                    cb = callbacks[arg]
-                    size = len(arg.expansion)
-                    if size == 1 and type(cb) is ExpandSingleChild:
-                        cb = None  # `?rule` with one child: the child itself, no call
-                    row[sym] = (size, arg.origin.name, cb)
-            rows[state] = row
+        states = tables["rows"]
+        reductions = []  # (size, rule name, callback) of each rule
+        for size, origin, spec in tables["reductions"]:
+            if spec[0] == "raw":
+                cb = spec[1]
+            elif size == 1 and spec[0] == "expand1":
+                cb = None  # `?rule` with one child: the child itself, no call
+            else:
+                cb = _callback(spec, lower)
+            reductions.append((size, origin, cb))
+        rows: list = [None] * (max(states) + 1)
+        for state, actions in states.items():
+            rows[state] = {sym: act if act >= 0 else reductions[-1 - act] for sym, act in actions.items()}
         self.rows = rows
 
         class _Conf:
-            states = table.states
+            states = rows  # what the lexer looks at: the symbols each state accepts
 
         self.conf = _Conf
 
@@ -1008,7 +1201,7 @@ class _Driver:
             while True:
                 act = rows[state_stack[-1]].get(typ)
                 if act is None:
-                    raise _SyntaxStop(tok, {s for s in self.raw_states[state_stack[-1]] if s.isupper()})
+                    raise _SyntaxStop(tok, {s for s in rows[state_stack[-1]] if s.isupper()})
                 if type(act) is int:
                     push_state(act)
                     push_value(tok)
@@ -1033,7 +1226,7 @@ class _Driver:
         while True:
             act = rows[state_stack[-1]].get("$END")
             if act is None:
-                raise _SyntaxStop(end, {s for s in self.raw_states[state_stack[-1]] if s.isupper()})
+                raise _SyntaxStop(end, {s for s in rows[state_stack[-1]] if s.isupper()})
             if type(act) is int:  # pragma: no cover - $END is never shifted
                 raise _SyntaxStop(end, set())
             size, origin, cb = act
@@ -1069,9 +1262,9 @@ _DECL_START = {"MODULE", "UNIT", "PARAM", "DOMAIN", "PARTICLES", "NEIGHBOURS", "
 def _word(name: str, terms) -> str:
     if name in _TERMINAL_WORDS:
         return _TERMINAL_WORDS[name]
-    t = terms.get(name)
-    if t is not None and isinstance(t.pattern, PatternStr):
-        return f"'{t.pattern.value}'"
+    literal = terms.get(name)
+    if literal is not None:
+        return f"'{literal}'"
     return name.lower()
 
 
@@ -1094,8 +1287,7 @@ def _expected_words(expected, terms) -> str:
 
 
 def _starts_expr(name: str, terms) -> bool:
-    t = terms.get(name)
-    return t is not None and isinstance(t.pattern, PatternStr) and t.pattern.value in ("∇²", "∇·", "∇", "∂", "√")
+    return terms.get(name) in ("∇²", "∇·", "∇", "∂", "√")
 
 
 def _describe(tok) -> str:
@@ -1125,7 +1317,7 @@ def _run(text: str, line0: int, start: str, is_last: bool):
     line is line ``line0 + 1`` of the file. Returns (result or None, diagnostics, the
     declarations completed before an error)."""
     st = _get()
-    lark, lower, lexer = st["lark"], st["lower"], st["lexer"]
+    lower, lexer = st["lower"], st["lexer"]
     lower.diags = []
     lower.depth = {}
     lexer.line0 = line0
@@ -1136,7 +1328,7 @@ def _run(text: str, line0: int, start: str, is_last: bool):
         return result, lower.diags, ()
     except _Abort as e:
         return None, lower.diags + [e.diag], _finished_items(lexer)
-    except (_SyntaxStop, UnexpectedInput) as e:
+    except _SyntaxStop as e:
         return None, lower.diags + [_syntax_diag(e, text, line0, lexer, st["terms"], is_last)], _finished_items(lexer)
     except Exception as e:  # a bug in the parser must not become a traceback for the user
         line = line0 + 1
@@ -1153,7 +1345,7 @@ def _finished_items(lexer) -> tuple:
     if ps is None:
         return ()
     for v in ps.value_stack:
-        if isinstance(v, Tree) and v.data == "__start_star_0":
+        if isinstance(v, _Tree) and v.data == "__start_star_0":
             return tuple(v.children)
     return ()
 
@@ -1169,9 +1361,6 @@ def _end_span(line0: int, lexer: PpmeLexer) -> ir.Span:
 
 
 def _syntax_diag(e, text, line0, lexer, terms, is_last) -> Diagnostic:
-    if not isinstance(e, (_SyntaxStop, UnexpectedToken)):  # the lexer reports bad characters itself
-        line, col = (e.line or 1), (e.column or 1)
-        return R.SyntaxError_(ir.Span(line, col, line, col + 1), message=str(e).split("\n")[0])
     tok = e.token
     expected = _expected_words(e.expected, terms)
     typ = tok.type
