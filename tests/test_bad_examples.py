@@ -31,6 +31,7 @@ FILE_NAME = re.compile(r"^([A-Z][0-9]{3})_[A-Za-z0-9_-]+\.ppme$")
 NO_BAD_EXAMPLE = {
     lint.InternalError.code: "reports a bug in ppme itself, not in the program",
     "A002": "ppme-opt's error for its own command-line input (--expr, --fpcore), not a program's",
+    "P007": "needs a file over 5 MB; see tests/test_parser.py::test_too_large_file_is_not_parsed",
 }
 
 
