@@ -540,3 +540,32 @@ def test_redundant_calls_match_a_brute_force_reference(stmts):
     expected = [starts[k] + (1 if stmts[k][0] == "if" else 0) for k in _straight_line_redundancy(stmts)]
     assert [line for line, code in found(ctx) if code == "O002"] == expected
     assert [d for d in ctx.diagnostics if d.severity == "error"] == []
+
+
+TWO_SETS = """\
+module two "two sets with the same property name"
+param dt: [s] = 1
+domain box = [0, 1] [m] periodic
+particles a on box([0.1, 0.9] [m], 0.2 [m]) in box:
+    v: vector [m/s] = 0
+particles b on box([0.1, 0.9] [m], 0.2 [m]) in box:
+    v: vector [m/s] = 0
+timeloop step dt for 10:
+    leapfrog a:
+        ∂pos/∂t = v
+    leapfrog b:
+        ∂pos/∂t = v
+    every 5 steps:
+        output "speeds":
+            sa = sum(norm(p.v) for p in a)
+            sb = sum(norm(p.v) for p in {other})
+"""
+
+
+def test_same_text_over_different_sets_is_not_redundant():
+    # `p.v` of a reduction over a and of one over b are different values
+    assert found(lint(TWO_SETS.format(other="b"))) == []
+    # within one reduction the second norm really is the first one again
+    src = TWO_SETS.format(other="b").replace("sum(norm(p.v) for p in a)",
+                                             "sum(norm(p.v) + norm(p.v) for p in a)")
+    assert found(lint(src)) == [(line_of(src, "sa = "), "O002")]

@@ -487,10 +487,13 @@ class _Operators:
                         lv = bindings[x[1]].level
                         if lv > dep:
                             dep = lv
+                # which binding a name stands for is part of its identity: `p.v` of a
+                # reduction over set a is not `p.v` of a reduction over set b
+                bound = tuple(x[1] for x in syms if x[0] == "pvar" or x[0] == "local")
                 if t is Attr:
-                    tag = ("a", n.attr, n.value.id)
+                    tag = ("a", n.attr, n.value.id, bound)
                 else:
-                    tag = ("n", n.id)
+                    tag = ("n", n.id, bound)
                 key = intern.setdefault(tag, len(intern))
                 out[id(n)] = _Info(key, syms, dep, True, 0, False, False)
                 continue
