@@ -31,6 +31,8 @@ name errors gives the name error, not a cascade here.
 
 from __future__ import annotations
 
+import functools
+
 import gc
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -460,13 +462,19 @@ def env_lookup(env: _Env | None, name: str, m: SceneModel):
 # --------------------------------------------------------------------------- fixes
 
 
+@functools.lru_cache(maxsize=4)
+def _source_lines(source: str) -> tuple[str, ...]:
+    # one split per source, not one per finding (a file may have thousands of findings)
+    return tuple(source.split("\n"))
+
+
 def delete_lines_fix(source: str, node: ir.Node, title: str) -> tuple[Fix, ...]:
     """A safe fix deleting ``node``'s lines, offered only when nothing else (but a comment)
     shares them."""
     sp = node.span
     if not sp.line:
         return ()
-    lines = source.split("\n")
+    lines = _source_lines(source)
     if sp.end_line > len(lines):
         return ()
     first, last = lines[sp.line - 1], lines[sp.end_line - 1]
