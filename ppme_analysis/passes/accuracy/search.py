@@ -27,7 +27,11 @@ from .localize import local_errors
 from .rules import apply_at_root, by_root, load_rules
 from .sampling import ranges_from_pre, sample
 from .series import rational_forms, series_forms
-from .simplify import Simplifier
+from .simplify import Simplifier, cancel_rational_parts
+
+# Mean errors closer than this (bits) are the same accuracy: two spellings of one formula
+# differ by a rounding here and there, and the cheaper spelling is the better answer.
+SAME_BITS = 0.1
 
 
 @dataclass
@@ -135,6 +139,9 @@ class Search:
         return err
 
     def add_simplified(self, e):
+        # both spellings stay: an unsimplified one is sometimes the step to a better
+        # formula (invcot's accurate form grows out of an unsimplified flip); the cheap
+        # spelling survives pruning through the front (prune) and is what gets reported
         self.add(e)
         s = self.simplify(e)
         if s != e:
@@ -168,9 +175,24 @@ class Search:
                 if np.any(self.table[e] < best_pt - 0.5):
                     keep.append(e)
                     best_pt = np.minimum(best_pt, self.table[e])
+        # plus the (cost, error) front: the cheapest spelling at each accuracy survives
+        # even when a dozen costlier spellings of the same formula beat it by a rounding
+        for e in self.front_of(ranked):
+            if e not in keep:
+                keep.append(e)
         if self.original not in keep:
             keep.append(self.original)
         self.table = {e: self.table[e] for e in keep}
+
+    def front_of(self, cands, tol=SAME_BITS):
+        """The training-set Pareto front of ``cands`` by static cost, where a candidate
+        must be ``tol`` bits more accurate than every cheaper one to count."""
+        out, best = [], float("inf")
+        for e in sorted(cands, key=lambda e: (static_cost(e), self.mean(e), size(e))):
+            if self.mean(e) < best - tol:
+                out.append(e)
+                best = self.mean(e)
+        return out
 
     def specialist(self):
         """The unexpanded candidate that is strictly best on the most points: a formula
@@ -335,6 +357,20 @@ class Search:
                 self.add(branched)
         return self._result(None, notes, branched)
 
+    def _tidier(self, e, spellings):
+        """The cheapest of ``spellings`` that costs no more than ``e`` (10 % slack: the
+        simplifier's pow(u, 3) for exp(3 * log(u)) is one libm call for two, priced 45
+        against 41) and is as accurate on the training set; else ``e``."""
+        best, best_cost = e, 1.1 * static_cost(e)
+        for other in spellings:
+            if other == e or static_cost(other) > best_cost:
+                continue
+            if other not in self.table:  # seen before, maybe pruned since
+                self.table[other] = self.errs(other)
+            if self.mean(other) <= self.mean(e) + SAME_BITS:
+                best, best_cost = other, static_cost(other)
+        return best
+
     def _test_alt(self, e) -> Alt:
         err = bits(self.test.values(e), self.test.truth) if len(self.test) else np.zeros(1)
         return Alt(e, float(err.mean()), static_cost(e), float(err.max()))
@@ -348,24 +384,28 @@ class Search:
             pool = ranked[:12]
             # plus the training-set Pareto front, so cheap candidates that are nearly as
             # accurate are not crowded out by a dozen variants of one expensive series
-            cheapest = float("inf")
-            for e in sorted(ranked, key=lambda e: (static_cost(e), self.mean(e))):
-                if self.mean(e) < cheapest - 1e-9:
-                    cheapest = self.mean(e)
-                    if e not in pool:
-                        pool.append(e)
+            for e in self.front_of(ranked, tol=1e-9):
+                if e not in pool:
+                    pool.append(e)
             if branched is not None and branched not in pool:
                 pool.append(branched)
             # report the simplified spelling where it is as accurate on the training set
-            # (within 0.1 bit: (a*b)/b and a differ by a rounding, not by a formula)
+            # (within SAME_BITS: (a*b)/b and a differ by a rounding, not by a formula);
+            # then sympy cancels the rational parts the rules left expanded, e.g.
+            # sqrt((x^3 + 1) / (x^2 - x + 1)) -> sqrt(x + 1)
             tidy = []
+            memo: dict = {}
+            t_tidy = time.process_time()
             for e in pool:
                 simp = self.simplify(e)
-                if simp != e:
-                    if simp not in self.table:  # seen before, maybe pruned since
-                        self.table[simp] = self.errs(simp)
-                    if self.mean(simp) <= self.mean(e) + 0.1:
-                        e = simp
+                spellings = [simp]
+                if time.process_time() - t_tidy < max(1.0, 0.15 * self.time_budget):
+                    try:  # cancel the simplified spelling: pow(u, 6) / pow(u, 3) cancels,
+                        # exp(6 * log(u)) / exp(3 * log(u)) does not
+                        spellings.append(self.simplify(cancel_rational_parts(simp, memo=memo)))
+                    except Exception:  # sympy failures leave the spelling as it is
+                        pass
+                e = respell_like(self._tidier(e, spellings), self.original)
                 if e not in tidy:
                     tidy.append(e)
             pool = tidy
@@ -378,12 +418,14 @@ class Search:
             train = {a.expr: self.mean(a.expr) if a.expr in self.table else
                      float(self.errs(a.expr).mean()) for a in alts}
             top = min(train.values())
-            tol = max(0.05, 0.02 * top)
+            tol = max(SAME_BITS, 0.02 * top)
             best = min((a for a in alts if train[a.expr] <= top + tol),
                        key=lambda a: (a.cost, train[a.expr]))
             if best.bits > orig.bits:  # never worse than the input on fresh points
                 best = orig
-        front = pareto(alts)
+        front = pareto(alts, tol=SAME_BITS)
+        if best not in front:  # the answer is on the front it is reported with
+            front = sorted(front + [best], key=lambda a: (a.cost, a.bits))
         return Result(self.original, best.expr, orig.bits, best.bits, orig.cost, best.cost,
                       front, self.ranges, self.pre, len(self.train), len(self.test),
                       self.train.dropped_invalid + self.test.dropped_invalid,
@@ -391,11 +433,44 @@ class Search:
                       notes=notes, cpu_seconds=time.process_time() - self.c0)
 
 
-def pareto(alts: list[Alt], key_cost=lambda a: a.cost) -> list[Alt]:
-    """The non-dominated alternatives, cheapest first (each more accurate than the last)."""
+def _commuted(e):
+    """``e`` up to the order of the operands of + and * (both commute exactly in IEEE
+    arithmetic too)."""
+    if e[0] in ("num", "var", "const"):
+        return e
+    args = tuple(_commuted(a) for a in e[1:])
+    if e[0] in ("+", "*"):
+        args = tuple(sorted(args, key=repr))
+    return (e[0],) + args
+
+
+def respell_like(e, original):
+    """``e`` with every sub-term that is a sub-term of ``original`` up to commutation
+    spelled as the user wrote it: sympy's ordering turns ``x + 1`` into ``1 + x``, which
+    is the same float function but not what the user reads as unchanged."""
+    spelling = {}
+    for _, t in subterms(original):
+        if t[0] not in ("num", "var", "const"):
+            spelling.setdefault(_commuted(t), t)
+
+    def go(t):
+        if t[0] in ("num", "var", "const"):
+            return t
+        hit = spelling.get(_commuted(t))
+        if hit is not None:
+            return hit
+        return (t[0],) + tuple(go(a) for a in t[1:])
+
+    return go(e)
+
+
+def pareto(alts: list[Alt], key_cost=lambda a: a.cost, tol: float = 1e-9) -> list[Alt]:
+    """The non-dominated alternatives, cheapest first, each more accurate than the last
+    by more than ``tol`` bits (a costlier spelling that only wins by a rounding is
+    dominated)."""
     out = []
     for a in sorted(alts, key=lambda a: (key_cost(a), a.bits)):
-        if not out or a.bits < out[-1].bits - 1e-9:
+        if not out or a.bits < out[-1].bits - tol:
             out.append(a)
     return out
 
@@ -421,5 +496,5 @@ def measure_front(result: Result, columns: dict | None = None) -> Result:
         measured_ns(result.original, columns)
     result.ns_after = byexpr[result.best].ns if result.best in byexpr else \
         measured_ns(result.best, columns)
-    result.front = pareto(result.front, key_cost=lambda a: a.ns)
+    result.front = pareto(result.front, key_cost=lambda a: a.ns, tol=SAME_BITS)
     return result
