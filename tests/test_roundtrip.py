@@ -141,7 +141,7 @@ def test_strategies_cover_every_node_kind():
     seen: set[type] = set()
 
     # derandomized: a fixed set of examples, so the coverage found does not vary by run
-    @settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+    @settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
     @given(programs())
     def collect(program):
         seen.update(type(n) for n in program.walk())
