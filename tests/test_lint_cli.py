@@ -804,7 +804,14 @@ def test_no_pass_crashes_on_cut_or_mutilated_programs():
                      for i in rng.sample(range(len(lines)), min(3, len(lines)))]
         for what, variant in variants:
             settings = lint.settings_for(str(f), cli=Layer(extend_select=("G",)), show_info=True)
-            result = lint.lint_source(variant, str(f), settings)
+            try:
+                result = lint.lint_source(variant, str(f), settings)
+            except ConfigError as e:
+                # a `# ppme-lint:` directive cut in half is a usage error of the file's own
+                # settings (ppme-lint exits 2 naming the line), not a crash of a pass
+                assert "malformed directive" in str(e) and b"# ppme-lint:" in variant
+                count += 1
+                continue
             count += 1
             crashes += [f"{f.name}, {what}: {d.message}" for d in result.diagnostics if d.code == lint.InternalError.code]
     assert count > 100
