@@ -32,7 +32,8 @@ from ppme_analysis.passes.accuracy import expr as ex  # noqa: E402
 from ppme_analysis.passes.accuracy.errors import bits  # noqa: E402
 from ppme_analysis.passes.accuracy.search import Search, measure_front  # noqa: E402
 
-FPBENCH = Path(os.environ.get("FPBENCH", "/work/shared/fpbench"))
+# FPBench data: $FPBENCH, else shared/ beside the checkout
+FPBENCH = Path(os.environ.get("FPBENCH") or Path(__file__).resolve().parents[2] / "shared" / "fpbench")
 HAMMING = FPBENCH / "herbie" / "bench" / "hamming"
 
 
@@ -155,24 +156,7 @@ def main(argv=None):
         Path(args.json).write_text(json.dumps(rows, indent=2))
 
 
-DEMO = """module cancel "a scene whose rate loses bits"
-
-param F: [1/s] = 0.04     "feed rate"
-param dt: [s] = 1
-
-domain box = [0, 2.5] x [0, 2.5] [m] periodic
-
-particles c on grid(16, 16) in box:
-    U: scalar [1] = 1      "concentration"
-
-init:
-    foreach p in c:
-        p.U = 1e6 + 1e9 random()
-
-timeloop step dt for 10:
-    rk4 c:
-        ∂U/∂t = F (sqrt(U + 1) - sqrt(U))
-"""
+DEMO = Path(__file__).resolve().parent.parent / "examples" / "bad" / "A001_cancellation.ppme"
 
 
 def scenes(args):
@@ -182,7 +166,7 @@ def scenes(args):
 
     root = Path(__file__).resolve().parent.parent
     files = [(str(p.relative_to(root)), p.read_bytes()) for p in sorted(root.glob("examples/*.ppme"))]
-    files.append(("(demo) cancel.ppme", DEMO.encode()))
+    files.append(("(demo) examples/bad/A001_cancellation.ppme", DEMO.read_bytes()))
     print(f"{'scene':22s} {'line':>4s} {'bits':>13s} {'ns/eval':>15s}  expression -> rewrite")
     for name, data in files:
         t = time.perf_counter()

@@ -3,6 +3,7 @@ localization, simplification, series, regimes and the search, checked against va
 computed independently (exact rational arithmetic, known identities)."""
 
 import glob
+import os
 import math
 from fractions import Fraction
 
@@ -22,7 +23,10 @@ from ppme_analysis.passes.accuracy.series import rational_forms, series_forms
 from ppme_analysis.passes.accuracy.simplify import Simplifier
 
 P = ex.parse
-HAMMING = "/work/shared/fpbench/herbie/bench/hamming/*.fpcore"
+# FPBench data: $FPBENCH, else shared/ beside the checkout (as CI lays it out)
+_FPBENCH = os.environ.get("FPBENCH") or str(
+    __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "fpbench")
+HAMMING = f"{_FPBENCH}/herbie/bench/hamming/*.fpcore"
 needs_fpbench = pytest.mark.skipif(not glob.glob(HAMMING), reason="FPBench not available")
 
 # --------------------------------------------------------------------------- syntax

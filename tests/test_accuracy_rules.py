@@ -3,6 +3,7 @@ of real numbers wherever its condition holds (sympy proves what it can; every ru
 also checked at sampled points with mpmath at 400 bits)."""
 
 import glob
+import os
 import random
 
 import mpmath
@@ -15,7 +16,10 @@ from ppme_analysis.passes.accuracy.rules import (RuleError, load_rules, match, p
 from ppme_analysis.passes.accuracy.series import Timeout, time_limit, to_sympy
 
 RULES = load_rules()
-HAMMING = "/work/shared/fpbench/herbie/bench/hamming/*.fpcore"
+# FPBench data: $FPBENCH, else shared/ beside the checkout (as CI lays it out)
+_FPBENCH = os.environ.get("FPBENCH") or str(
+    __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "fpbench")
+HAMMING = f"{_FPBENCH}/herbie/bench/hamming/*.fpcore"
 needs_fpbench = pytest.mark.skipif(not glob.glob(HAMMING), reason="FPBench not available")
 
 

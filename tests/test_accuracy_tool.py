@@ -16,27 +16,10 @@ from ppme_analysis.passes.accuracy import expr as ex
 from ppme_analysis.passes.accuracy.cost import measured_ns, measured_values
 from ppme_analysis.passes.accuracy.evaluate import evaluate
 
-CANCEL = """module cancel "a scene whose rate loses bits"
-
-param F: [1/s] = 0.04     "feed rate"
-param dt: [s] = 1
-
-domain box = [0, 2.5] x [0, 2.5] [m] periodic
-
-particles c on grid(16, 16) in box:
-    U: scalar [1] = 1      "concentration"
-
-init:
-    foreach p in c:
-        p.U = 1e6 + 1e9 random()
-
-timeloop step dt for 10:
-    rk4 c:
-        ∂U/∂t = F (sqrt(U + 1) - sqrt(U))
-    every 5 steps:
-        output "mean":
-            mean_U = mean(p.U for p in c)
-"""
+# the bad example of A001: a rate that subtracts two nearly equal square roots
+CANCEL = (Path(__file__).resolve().parent.parent / "examples" / "bad" /
+          "A001_cancellation.ppme").read_text(encoding="utf-8")
+LINE = next(i for i, t in enumerate(CANCEL.split("\n"), 1) if "sqrt(U + 1) - sqrt(U)" in t)
 
 FAST = ["--samples", "128", "--test-samples", "256", "--time", "4"]
 
@@ -108,7 +91,7 @@ def test_accuracy_mode_diff_and_atomic_write(tmp_path, capsys):
     f.write_text(CANCEL, encoding="utf-8")
     rc, out, _ = run(capsys, "--accuracy", str(f), "--no-measure", *FAST)
     assert rc == 0
-    assert "cancel.ppme:17:17: F * (sqrt(U + 1) - sqrt(U)) ->" in out
+    assert f"cancel.ppme:{LINE}:17: F * (sqrt(U + 1) - sqrt(U)) ->" in out
     assert "bits " in out and "U in [1e+06, 1.001e+09]" in out
     assert "\n-        ∂U/∂t = F (sqrt(U + 1) - sqrt(U))" in out
     assert f.read_text(encoding="utf-8") == CANCEL  # no --write: untouched
@@ -144,7 +127,7 @@ def test_pass_reports_a001_with_a_fix():
     found = [d for d in ctx.diagnostics if d.code == "A001"]
     assert len(found) == 1
     d = found[0]
-    assert (d.span.line, d.span.col) == (17, 17)
+    assert (d.span.line, d.span.col) == (LINE, 17)
     assert "loses" in d.message and "`ppme-opt` gets it to" in d.message
     edit = d.fixes[0].edits[0]
     assert "sqrt(U + 1) - sqrt(U)" not in edit.new_text
