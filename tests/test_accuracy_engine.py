@@ -24,8 +24,9 @@ from ppme_analysis.passes.accuracy.simplify import Simplifier
 
 P = ex.parse
 # FPBench data: $FPBENCH, else shared/ beside the checkout (as CI lays it out)
-_FPBENCH = os.environ.get("FPBENCH") or str(
-    __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "fpbench")
+_FPBENCH = os.environ.get("FPBENCH") or next(
+    (str(d) for d in (__import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "fpbench",
+                      __import__("pathlib").Path("/work/shared/fpbench")) if d.is_dir()), "")
 HAMMING = f"{_FPBENCH}/herbie/bench/hamming/*.fpcore"
 needs_fpbench = pytest.mark.skipif(not glob.glob(HAMMING), reason="FPBench not available")
 
