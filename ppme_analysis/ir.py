@@ -502,6 +502,28 @@ class Program(Node):
 
 AnyNode = Union[Expr, Stmt, Decl, Program]
 
+# The direct sub-expressions of each expression class, for passes that walk expressions
+# many times (a plain tuple per node is cheaper than the generic ``children()``).
+EXPR_CHILDREN = {
+    Num: lambda n: (),
+    Name: lambda n: (),
+    Attr: lambda n: (n.value,),
+    Unary: lambda n: (n.operand,),
+    BinOp: lambda n: (n.left, n.right),
+    Call: lambda n: n.args,
+    Diff: lambda n: (n.operand,),
+    Reduction: lambda n: (n.expr,) if n.expr is not None else (),
+    IfExp: lambda n: (n.cond, n.then, n.orelse),
+}
+
+
+def expr_children(n: Node) -> tuple:
+    """The sub-expressions of an expression node, in source order."""
+    f = EXPR_CHILDREN.get(type(n))
+    if f is not None:
+        return f(n)
+    return tuple(c for c in n.children() if isinstance(c, Expr))
+
 
 def node_at(root: Node, line: int, col: int) -> list[Node]:
     """The chain of nodes whose span holds (line, col), outermost first."""

@@ -568,7 +568,6 @@ class ModuleGen:
         }
         self.dcpse_sets: set[str] = set()
         self.state_props: dict[str, list[str]] = {}
-        self._hoist_counter = 0
         self.prime_lines = Lines(2)
         self.inline_stencil = False
         self._analyse_symmetry()
@@ -945,7 +944,6 @@ class ModuleGen:
             if eq.target not in st:
                 st.append(eq.target)
         m = s.method
-        ps = f"S[{s.set!r}]"
         if m == "euler":
             self._run_stmts(driver, stmts)
             rhs = self._rhs_kernel(driver, s, eqs, "euler")
@@ -964,7 +962,6 @@ class ModuleGen:
             self._verlet(driver, s, stmts, eqs)
         else:
             raise CodegenError(s, f"unknown integrator {m!r}")
-        del ps
 
     def _run_stmts(self, driver: ExprEmitter, stmts) -> None:
         driver.stmts(stmts)
@@ -1441,8 +1438,8 @@ def _build_scene(gen: ModuleGen) -> str:
         L.add("scene.add_set(ps)")
         first_id = "ps.next_id"
     for nl in gen.nlists.values():
-        if nl.name not in gen.sources_of and not _nlist_used(gen, nl):
-            continue
+        if nl.name not in gen.sources_of:
+            continue  # no loop walks it: not built
         cut = em.expr(nl.cutoff).s
         skin = em.expr(nl.skin).s if nl.skin is not None else "0.0"
         sources = sorted(gen.sources_of.get(nl.name, set())) or None
@@ -1474,10 +1471,6 @@ def _unscaled_literal(e: ir.Expr) -> bool:
     from ..scene import _unscaled_literal as f
 
     return f(e)
-
-
-def _nlist_used(gen: ModuleGen, nl: ir.Neighbours) -> bool:
-    return False
 
 
 def _rk4_moves_pos(gen: ModuleGen) -> bool:

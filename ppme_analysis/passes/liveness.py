@@ -54,27 +54,9 @@ BUILTIN_NAMES = ("time", "step")
 BUILTIN_PROPS = ("pos", "id")
 
 
-# ir.Node.children() looks the dataclass fields up at every call; the passes here visit
-# each expression node a few times, so they use this per-type table instead.
-_EXPR_KIDS = {
-    ir.Num: lambda n: (),
-    ir.Name: lambda n: (),
-    ir.Attr: lambda n: (n.value,),
-    ir.Unary: lambda n: (n.operand,),
-    ir.BinOp: lambda n: (n.left, n.right),
-    ir.Call: lambda n: n.args,
-    ir.Diff: lambda n: (n.operand,),
-    ir.Reduction: lambda n: (n.expr,) if n.expr is not None else (),
-    ir.IfExp: lambda n: (n.cond, n.then, n.orelse),
-}
-
-
-def expr_children(n: ir.Node) -> tuple:
-    """The sub-expressions of an expression node, in source order."""
-    f = _EXPR_KIDS.get(type(n))
-    if f is not None:
-        return f(n)
-    return tuple(c for c in n.children() if isinstance(c, ir.Expr))
+# shared with the operators pass
+_EXPR_KIDS = ir.EXPR_CHILDREN
+expr_children = ir.expr_children
 
 
 def stmt_blocks(prog: ir.Program):

@@ -507,19 +507,7 @@ def _word(w: str) -> re.Pattern:
     return p
 
 
-# The direct sub-expressions of each expression node. ``Node.children`` finds them through
-# ``dataclasses.fields`` on every call, which dominates the time of a pass over a large file.
-_EXPR_CHILDREN = {
-    ir.Num: lambda n: (),
-    ir.Name: lambda n: (),
-    ir.Attr: lambda n: (n.value,),
-    ir.Unary: lambda n: (n.operand,),
-    ir.BinOp: lambda n: (n.left, n.right),
-    ir.Call: lambda n: n.args,
-    ir.Diff: lambda n: (n.operand,),
-    ir.Reduction: lambda n: (n.expr,) if n.expr is not None else (),
-    ir.IfExp: lambda n: (n.cond, n.then, n.orelse),
-}
+_EXPR_CHILDREN = ir.EXPR_CHILDREN  # shared with the types pass
 
 
 def sub_expressions(node: ir.Node):
