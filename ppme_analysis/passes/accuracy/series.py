@@ -27,7 +27,13 @@ def time_limit(seconds: float):
         return
 
     def handler(signum, frame):
-        raise Timeout()
+        # Raise only inside the guarded computation (sympy or ppme code). A signal that
+        # lands in foreign code, e.g. a garbage-collector callback of a test library,
+        # would turn into an "unraisable" exception and be lost: try again in 1 ms.
+        mod = (frame.f_globals.get("__name__", "") if frame is not None else "") or ""
+        if mod.startswith(("sympy", "ppme_analysis", "mpmath")):
+            raise Timeout()
+        signal.setitimer(signal.ITIMER_REAL, 0.001)
 
     old = signal.signal(signal.SIGALRM, handler)
     signal.setitimer(signal.ITIMER_REAL, seconds)
