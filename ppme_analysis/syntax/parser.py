@@ -13,6 +13,14 @@ ours, for speed and for messages:
 - expressions: the grammar reads an operand/operator sequence and ``_Lower._climb`` builds
   the tree by precedence, iteratively.
 
+The hot path (a token, a reduction, a node each cost a few microseconds, and a long
+program has 100,000s of them) avoids generic machinery: spans and the expression nodes
+are made by ``_mkspan`` and ``_node_factory`` rather than the dataclass constructors,
+lark's child filters are specialised by shape (``_compiled_filter``), one-child
+reductions replace the top of the stacks in place, and the lexer scans with one
+``re`` scanner. ``tests/test_parser_speed_equivalence.py`` checks each against the
+plain form.
+
 Nothing recurses over the input, so ``"(" * 100000`` or ``"1+" * 200000`` cannot hit
 Python's recursion limit; depth and length limits give P004/P016 diagnostics instead of
 trees too deep for the passes or unbounded work.
@@ -74,17 +82,42 @@ _REDUCTIONS = ("sum", "mean", "min", "max")
 def _span_factory():
     """A faster ``ir.Span(line, col, end_line, end_col)``: the frozen dataclass's
     ``__init__`` costs more than the rest of building a node, and the parser makes one
-    span per node. Writes the slots directly; falls back to the constructor if Span
-    changes shape (checked here, on an example)."""
+    span per node. The span is built as a plain slotted object of the same layout
+    (plain attribute stores are the cheapest) and then becomes a ``Span`` (CPython
+    allows the class change only between identical layouts). Falls back to writing the
+    slots through their descriptors, then to the constructor, if Span changes shape
+    (checked here, on an example)."""
+    cls = ir.Span
+    new = object.__new__
+    want = cls(1, 2, 3, 4)
+
+    def same(sp) -> bool:
+        return type(sp) is cls and sp == want and hash(sp) == hash(want) and repr(sp) == repr(want)
+
     try:
-        slots = ir.Span.__dict__
+        class _Draft:
+            __slots__ = tuple(cls.__slots__)
+
+        def make(line, col, end_line, end_col):
+            sp = new(_Draft)
+            sp.line = line
+            sp.col = col
+            sp.end_line = end_line
+            sp.end_col = end_col
+            sp.__class__ = cls
+            return sp
+
+        if tuple(cls.__slots__) == ("line", "col", "end_line", "end_col") and same(make(1, 2, 3, 4)):
+            return make
+    except Exception:  # pragma: no cover - another layout: the next way
+        pass
+    try:
+        slots = cls.__dict__
         set_line, set_col, set_end_line, set_end_col = (
             slots[f].__set__ for f in ("line", "col", "end_line", "end_col")
         )
-        new = object.__new__
-        cls = ir.Span
 
-        def make(line, col, end_line, end_col):
+        def make_via_slots(line, col, end_line, end_col):  # pragma: no cover - see above
             sp = new(cls)
             set_line(sp, line)
             set_col(sp, col)
@@ -92,15 +125,52 @@ def _span_factory():
             set_end_col(sp, end_col)
             return sp
 
-        probe = make(1, 2, 3, 4)
-        if probe == ir.Span(1, 2, 3, 4) and hash(probe) == hash(ir.Span(1, 2, 3, 4)) and repr(probe) == repr(ir.Span(1, 2, 3, 4)):
-            return make
+        if same(make_via_slots(1, 2, 3, 4)):  # pragma: no cover
+            return make_via_slots
     except Exception:  # pragma: no cover - a different Span: use it as it is
         pass
     return ir.Span  # pragma: no cover
 
 
 _mkspan = _span_factory()
+
+
+def _node_factory(cls):
+    """A faster ``cls(*content, span=span)`` for the node classes made once per operand
+    or operator: the dataclass ``__init__`` with its keyword-only span and ``ann``
+    factory costs twice setting the attributes in the same order. Checked against the
+    constructor (same attributes, same order); the constructor itself otherwise."""
+    from dataclasses import fields
+
+    names = [f.name for f in fields(cls)]
+    content = names[2:]
+
+    def fallback(*args, span):  # pragma: no cover - a node class of another shape
+        return cls(*args, span=span)
+
+    if names[:2] != ["span", "ann"] or hasattr(cls, "__post_init__") or not all(n.isidentifier() for n in content):
+        return fallback  # pragma: no cover
+    params = "".join(f"{n}, " for n in content)
+    body = "".join(f"    n.{n} = {n}\n" for n in content)
+    source = f"def make({params}span):\n    n = new(cls)\n    n.span = span\n    n.ann = {{}}\n{body}    return n\n"
+    namespace = {"new": object.__new__, "cls": cls}
+    exec(source, namespace)  # noqa: S102 - built from the class's field names
+    make = namespace["make"]
+    probe_args = [object() for _ in content]
+    sp = ir.Span(1, 2, 3, 4)
+    fast, real = make(*probe_args, sp), cls(*probe_args, span=sp)
+    if type(fast) is not cls or list(vars(fast).items()) != list(vars(real).items()):
+        return fallback  # pragma: no cover
+    return make
+
+
+_Name = _node_factory(ir.Name)
+_Num = _node_factory(ir.Num)
+_Attr = _node_factory(ir.Attr)
+_BinOp = _node_factory(ir.BinOp)
+_Unary = _node_factory(ir.Unary)
+_Call = _node_factory(ir.Call)
+_Let = _node_factory(ir.Let)
 
 
 class _Abort(Exception):
@@ -137,17 +207,23 @@ class Tok:
 _SUPERSCRIPTS = "⁰¹²³⁴⁵⁶⁷⁸⁹"
 # Mirrors the terminals of ppme.lark (the grammar stays the reference: its literal
 # terminals are looked up by value when the lexer is built, and tests compare both).
+# The alternatives are disjoint except "." (NUMBER ".5" before PUNCT "."), so their order
+# is the order of frequency. A word that is ASCII letters and digits, the common case, is
+# matched by a plain class (the Unicode classes test each character's category);
+# the lookahead hands a word that goes on with other letters to the general branch.
+_TOKEN_KINDS = (None, "WORD", "NUMBER", "PUNCT", "NL", "STRING", "SUPERSCRIPT")
+_WORD, _NUMBER, _PUNCT, _NL, _STRING, _SUPERSCRIPT = range(1, 7)
 _TOKEN_ALTERNATIVES = "|".join([
-    r"(?P<NL>(?:(?:#[^\n]*)?\r?\n[\t ]*)+)",
-    r"(?P<NUMBER>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)",
-    rf"(?P<WORD>(?:[^\W\d{_SUPERSCRIPTS}]|_)[^\W{_SUPERSCRIPTS}]*)",
-    r'(?P<STRING>"(?:[^"\\\n]|\\.)*")',
-    rf"(?P<SUPERSCRIPT>⁻?[{_SUPERSCRIPTS}]+)",
-    r"(?P<PUNCT>\*\*|\+=|-=|\*=|/=|<=|>=|==|!=|->|∇²|∇·|[-+*/^<>=()\[\],:.·×≤≥≠∇∂√])",
+    rf"([A-Za-z_][A-Za-z0-9_]*+(?![^\W{_SUPERSCRIPTS}])|(?:[^\W\d{_SUPERSCRIPTS}]|_)[^\W{_SUPERSCRIPTS}]*)",
+    r"((?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)",
+    r"(\*\*|\+=|-=|\*=|/=|<=|>=|==|!=|->|∇²|∇·|[-+*/^<>=()\[\],:.·×≤≥≠∇∂√])",
+    r"((?:(?:#[^\n]*)?\r?\n[\t ]*)+)",
+    r'("(?:[^"\\\n]|\\.)*")',
+    rf"(⁻?[{_SUPERSCRIPTS}]+)",
 ])
 # One token with the blanks (WS) before it in one match: a third of all matches were
-# blanks alone. The token starts at ``m.start(m.lastindex)``.
-_TOKEN = re.compile(r"[ \t\f]*(?:" + _TOKEN_ALTERNATIVES + ")")
+# blanks alone. The token is group ``m.lastindex`` (one of _WORD ... _SUPERSCRIPT).
+_TOKEN = re.compile(r"[ \t\f]*+(?:" + _TOKEN_ALTERNATIVES + ")")
 _BLANKS = re.compile(r"[ \t\f]*")
 _OPEN = {"LPAR": "RPAR", "LSQB": "RSQB"}
 _CLOSE = ("RPAR", "RSQB")
@@ -194,12 +270,15 @@ class PpmeLexer:
             m = _BLANKS.match(text, pos)
             if m.end() > pos:
                 after = _TOKEN.match(text, m.end())
-                if after is not None and after.lastgroup != "NL":
+                if after is not None and after.lastindex != _NL:
                     col = m.end() - pos + 1
                     raise _Abort(R.BadIndentation(ir.Span(line, col, line, col + 1), detail="unexpected indentation at the top level"))
-        match = _TOKEN.match
+        # the loop runs once per token: locals only, the common kinds tested first; the
+        # scanner matches at the end of the previous match (every match is anchored)
+        match = _TOKEN.scanner(text, pos, end).match
+        new_tok = object.__new__
         while pos < end:
-            m = match(text, pos)
+            m = match()
             if m is None:
                 pos = _BLANKS.match(text, pos).end()
                 if pos >= end:
@@ -211,12 +290,11 @@ class PpmeLexer:
                     raise _Abort(R.UnterminatedString(sp))
                 shown = repr(ch)[1:-1] if not ch.isprintable() or ch.isspace() else ch
                 raise _Abort(R.InvalidCharacter(sp, char=shown, codepoint=f"U+{ord(ch):04X}"))
-            kind = m.lastgroup
-            pos = m.start(m.lastindex)
-            value = m.group(kind)
-            nxt = m.end()
+            kind = m.lastindex
+            pos, nxt = m.span(kind)
+            value = text[pos:nxt]
             col = pos - line_start + 1
-            if kind == "NL":
+            if kind == _NL:
                 nl_line, nl_col, nl_pos = line, col, pos
                 line += value.count("\n")
                 line_start = pos + value.rfind("\n") + 1
@@ -246,16 +324,30 @@ class PpmeLexer:
             line_tokens += 1
             if line_tokens > MAX_LINE_TOKENS:
                 raise _Abort(R.StatementTooLong(ir.Span(line, col, line, col + len(value)), limit=MAX_LINE_TOKENS))
-            if kind == "WORD":
+            if kind == _WORD:
                 acc = states[stack[-1]]
                 typ = keywords.get(value)
                 if typ is None or typ not in acc:
                     if typ is None or "NAME" in acc or "FUNC" in acc:
                         typ = "FUNC" if nxt < end and text[nxt] == "(" and "FUNC" in acc else "NAME"
-                tok = Tok(typ, value, line, col, line, col + nxt - pos, pos, nxt)
-            elif kind == "PUNCT":
+            elif kind == _PUNCT:
                 typ = punct[value]
-                tok = Tok(typ, value, line, col, line, col + nxt - pos, pos, nxt)
+            elif kind == _NUMBER:
+                acc = states[stack[-1]]
+                typ = "INT" if "INT" in acc and "NUMBER" not in acc and value.isdigit() else "NUMBER"
+            else:
+                typ = _TOKEN_KINDS[kind]
+            # Tok(typ, value, line, col, line, col + nxt - pos, pos, nxt) without the
+            # call of __init__ (a tenth of the lexer's time)
+            tok = new_tok(Tok)
+            tok.type = typ
+            tok.value = value
+            tok.line = tok.end_line = line
+            tok.column = col
+            tok.end_column = col + nxt - pos
+            tok.start_pos = pos
+            tok.end_pos = nxt
+            if kind == _PUNCT:
                 if typ in _OPEN:
                     opened.append(tok)
                     if len(opened) > MAX_PAREN_DEPTH:
@@ -264,13 +356,6 @@ class PpmeLexer:
                     if opened and _OPEN[opened[-1].type] == typ:
                         opened.pop()
                     # a stray or mismatched bracket is left to the parser to reject
-            else:
-                if kind == "NUMBER":
-                    acc = states[stack[-1]]
-                    typ = "INT" if "INT" in acc and "NUMBER" not in acc and value.isdigit() else "NUMBER"
-                else:
-                    typ = kind
-                tok = Tok(typ, value, line, col, line, col + nxt - pos, pos, nxt)
             self.last_real = tok
             pos = nxt
             yield tok
@@ -442,8 +527,10 @@ class _Lower:
 
     def number(self, c):
         tok, unit = c
-        node = ir.Num(self._number(tok), unit, span=self._cover(tok, unit or tok))
-        return node
+        if unit is None:
+            return _Num(self._number(tok), None, _mkspan(tok.line, tok.column, tok.end_line, tok.end_column))
+        sp = unit.span
+        return _Num(self._number(tok), unit, _mkspan(tok.line, tok.column, sp.end_line, sp.end_col))
 
     def uexpval(self, c):
         toks = [t.value for t in c]
@@ -512,7 +599,8 @@ class _Lower:
     # ----------------------------------------------------------------- expressions
 
     def name(self, c):
-        return ir.Name(c[0].value, span=self._tspan(c[0]))
+        t = c[0]
+        return _Name(t.value, _mkspan(t.line, t.column, t.end_line, t.end_column))
 
     def paren(self, c):
         inner = c[1]
@@ -523,7 +611,8 @@ class _Lower:
 
     def expr(self, c):
         if len(c) == 1:
-            return self._climb(c[0])
+            seq = c[0]
+            return seq[0] if len(seq) == 1 else self._climb(seq)
         then, _if, cond, _else, orelse = c
         then = self._climb(then)
         cond = self._climb(cond)
@@ -534,12 +623,15 @@ class _Lower:
         return x if type(x) is list else [x]
 
     def seq_more(self, c):
+        # [seq, operator, operand] or [seq, operand]; a prefixed operand is a list
         items = c[0]
-        for x in c[1:]:
-            if type(x) is list:
-                items.extend(x)
-            else:
-                items.append(x)
+        if len(c) == 3:
+            items.append(c[1])
+        x = c[-1]
+        if type(x) is list:
+            items.extend(x)
+        else:
+            items.append(x)
         return items
 
     def prefixed(self, c):
@@ -550,14 +642,37 @@ class _Lower:
 
         Shunting-yard with an explicit operator stack (no recursion). Besides precedence it
         enforces what the flat grammar cannot: ``not`` only where a boolean operand may
-        stand (``a * not b`` is an error), and comparisons do not chain.
+        stand (``a * not b`` is an error), and comparisons do not chain. Operands are IR
+        nodes, operators tokens; a new node's span runs from its first operand's (or the
+        prefix operator's) start to its last operand's end, and its depth (kept in
+        ``self.depth`` as ``_expr`` does) is one more than its deepest operand's.
         """
         if len(c) == 1:
             return c[0]
+        if len(c) == 3:  # `a op b`, the commonest: one node, no stacks
+            left, x, right = c
+            if type(left) is not Tok and type(x) is Tok and type(right) is not Tok and x.type != "SUPERSCRIPT":
+                op = x.value
+                _INFIX_PREC[op]  # an operator (KeyError otherwise, as below)
+                op = _UNICODE_CMP.get(op, _POW.get(op, op))
+                ls, rs = left.span, right.span
+                node = _BinOp(op, left, right, _mkspan(ls.line, ls.col, rs.end_line, rs.end_col))
+                depth = self.depth
+                d = depth.get(id(left), 1)
+                dr = depth.get(id(right), 1)
+                d = (d if d > dr else dr) + 1
+                if d > MAX_EXPR_DEPTH:
+                    raise _Abort(R.NestingTooDeep(node.span, limit=MAX_EXPR_DEPTH, what="expression levels"))
+                depth[id(node)] = d
+                return node
         operands: list = []
         ops: list = []  # (prec, kind, op, token): kind "pre" or "in"
         min_prec = 1  # the lowest precedence the next operand (or prefix op) may have
         expect_operand = True
+        depth = self.depth
+        depth_of = depth.get
+        mkspan = _mkspan
+        c.append(None)  # the end: reduces every operator left on the stack
         for x in c:
             if expect_operand:
                 if type(x) is Tok:
@@ -572,50 +687,58 @@ class _Lower:
                     expect_operand = False
                 continue
             if type(x) is Tok:
-                typ = x.type
-                if typ == "SUPERSCRIPT":
+                if x.type == "SUPERSCRIPT":
                     operands[-1] = self._superscript(operands[-1], x)
                     continue
                 op = x.value
                 prec = _INFIX_PREC[op]
                 op = _UNICODE_CMP.get(op, _POW.get(op, op))
+            elif x is None:
+                prec = 0
+                op = None
             else:  # juxtaposition: implicit multiplication
                 prec = 7
                 op = None
             while ops:
-                top = ops[-1][0]
+                entry = ops[-1]
+                top = entry[0]
                 if top > prec or (top == prec and prec != 9):
                     if top == prec == 5:
                         raise _Abort(R.SyntaxError_(
                             self._tspan(x),
-                            message=f"comparisons do not chain: write (a {ops[-1][2]} b) and (b {op} c), not a {ops[-1][2]} b {op} c",
+                            message=f"comparisons do not chain: write (a {entry[2]} b) and (b {op} c), not a {entry[2]} b {op} c",
                         ))
-                    self._reduce_op(operands, ops.pop())
+                    ops.pop()
+                    # reduce the operator (inline: it runs once per operator)
+                    if entry[1] == "pre":
+                        operand = operands[-1]
+                        tok = entry[3]
+                        sp = operand.span
+                        node = _Unary(entry[2], operand, mkspan(tok.line, tok.column, sp.end_line, sp.end_col))
+                        d = depth_of(id(operand), 1) + 1
+                    else:
+                        right = operands.pop()
+                        left = operands[-1]
+                        ls, rs = left.span, right.span
+                        node = _BinOp(entry[2], left, right, mkspan(ls.line, ls.col, rs.end_line, rs.end_col))
+                        d = depth_of(id(left), 1)
+                        dr = depth_of(id(right), 1)
+                        d = (d if d > dr else dr) + 1
+                    if d > MAX_EXPR_DEPTH:
+                        raise _Abort(R.NestingTooDeep(node.span, limit=MAX_EXPR_DEPTH, what="expression levels"))
+                    depth[id(node)] = d
+                    operands[-1] = node
                 else:
                     break
-            if op is None:
-                ops.append((7, "in", "*", None))
-                operands.append(x)
-                min_prec = 8
-            else:
+            if op is not None:
                 ops.append((prec, "in", op, x))
                 min_prec = 8 if prec == 9 else prec + 1
                 expect_operand = True
-        while ops:
-            self._reduce_op(operands, ops.pop())
+            elif x is not None:
+                ops.append((7, "in", "*", None))
+                operands.append(x)
+                min_prec = 8
         return operands[0]
-
-    def _reduce_op(self, operands, entry):
-        _prec, kind, op, tok = entry
-        if kind == "pre":
-            operand = operands.pop()
-            node = ir.Unary(op, operand, span=self._cover(tok, operand))
-            operands.append(self._expr(node, operand))
-        else:
-            right = operands.pop()
-            left = operands.pop()
-            node = ir.BinOp(op, left, right, span=self._cover(left, right))
-            operands.append(self._expr(node, left, right))
 
     def _superscript(self, base, tok):
         v = _superscript_value(tok.value)
@@ -625,20 +748,28 @@ class _Lower:
             num = ir.Num(-v, span=ir.Span(sp.line, sp.col + 1, sp.end_line, sp.end_col))
             exp: ir.Expr = ir.Unary("-", num, span=sp)
         else:
-            exp = ir.Num(v, span=sp)
-        return self._expr(ir.BinOp("^", base, exp, span=self._cover(base, tok)), base)
+            exp = _Num(v, None, sp)
+        bs = base.span
+        return self._expr(_BinOp("^", base, exp, _mkspan(bs.line, bs.col, tok.end_line, tok.end_column)), base)
 
     def attr(self, c):
         value, _dot, name = c
-        return self._expr(ir.Attr(value, name.value, span=self._cover(value, name)), value)
+        vs = value.span
+        node = _Attr(value, name.value, _mkspan(vs.line, vs.col, name.end_line, name.end_column))
+        d = self.depth
+        depth = d.get(id(value), 1) + 1
+        if depth > MAX_EXPR_DEPTH:
+            raise _Abort(R.NestingTooDeep(node.span, limit=MAX_EXPR_DEPTH, what="expression levels"))
+        d[id(node)] = depth
+        return node
 
     def args(self, c):
-        return tuple(x for x in c if not isinstance(x, Tok))
+        return tuple([x for x in c if type(x) is not Tok])
 
     def call(self, c):
         func, _lp, args, rp = c
         args = args or ()
-        sp = self._cover(func, rp)
+        sp = _mkspan(func.line, func.column, rp.end_line, rp.end_column)
         name = func.value
         n = len(args)
         node: ir.Expr
@@ -652,7 +783,7 @@ class _Lower:
             if name in ("lap", "grad", "div", "diff"):
                 want = "diff(U, x) with an axis x, y or z" if name == "diff" else f"{name}(U)"
                 self._report(R.MalformedOperator(sp, message=f"{name} is written {want}"))
-            node = ir.Call(name, args, span=sp)
+            node = _Call(name, args, sp)
         return self._expr(node, *args)
 
     def reduction(self, c):
@@ -700,8 +831,10 @@ class _Lower:
         return tuple(x for x in c if not isinstance(x, Tok))
 
     def let(self, c):
-        # "let" NAME [":" typespec] "=" expr _NL
-        return ir.Let(c[1].value, c[3], c[5], span=self._item_span(c))
+        # "let" NAME [":" typespec] "=" expr _NL: from "let" to the end of expr
+        kw, value = c[0], c[5]
+        sp = value.span
+        return _Let(c[1].value, c[3], value, _mkspan(kw.line, kw.column, sp.end_line, sp.end_col))
 
     def attr_target(self, c):
         value, _dot, name = c
@@ -1001,8 +1134,12 @@ def _callback(spec, lower):
     if kind == "filter":
         _kind, to_include, append_none, inner_spec = spec
         inner = _callback(inner_spec, lower)
+        tree_data = inner_spec[1] if inner_spec[0] == "tree" and type(inner_spec[1]) is str else None
+        compiled = _compiled_filter(to_include, append_none, inner, tree_data)
+        if compiled is not None:
+            return compiled
 
-        def child_filter(children):
+        def child_filter(children):  # pragma: no cover - a filter _compiled_filter refuses
             # lark's ChildFilterLALR: placeholders (None) for absent optional parts, the
             # children of `_rule`s spliced in
             filtered = []
@@ -1022,6 +1159,68 @@ def _callback(spec, lower):
 
         return child_filter
     raise ValueError(f"unknown callback kind {kind!r}")
+
+
+def _compiled_filter(to_include, append_none, inner, tree_data=None):
+    """lark's child filter for one rule, specialised for the common shapes: it runs once
+    per reduction, and the loop over the filter's description in ``child_filter`` costs
+    more than the rule's own callback. Same result as that loop; None for another shape
+    (then the loop is used).
+
+    - no list spliced in: the kept children, with None for absent optional parts, picked
+      by one ``itemgetter`` (index -1 is a None appended to the children);
+    - a helper rule's list first (left recursion: lark reuses that list and appends the
+      rest to it), then kept children.
+    """
+    from operator import itemgetter
+
+    if type(append_none) is not int or any(type(i) is not int or type(n) is not int for i, _e, n in to_include):
+        return None  # pragma: no cover - not lark's usual description
+    build = (lambda children: _Tree(tree_data, children)) if tree_data is not None else inner
+    expanded = [k for k, (_i, e, _n) in enumerate(to_include) if e]
+    if not expanded:
+        picks: list[int] = []
+        for i, _e, add_none in to_include:
+            picks.extend([-1] * add_none)
+            picks.append(i)
+        picks.extend([-1] * append_none)
+        if len(picks) == 1:
+            only = picks[0]
+            if only == -1:  # pragma: no cover - lark keeps at least one child
+                return None
+            return lambda c: inner([c[only]])
+        pick = itemgetter(*picks)
+        if -1 in picks:
+            def child_filter(c):
+                c.append(None)
+                return inner(list(pick(c)))
+        else:
+            def child_filter(c):
+                return inner(list(pick(c)))
+        return child_filter
+    first_i, _e, first_none = to_include[0]
+    if expanded != [0] or first_none or append_none or any(n for _i, _e, n in to_include):
+        return None  # a list in the middle, or placeholders: the loop (rare rules)
+    rest = [i for i, _e, _n in to_include[1:]]
+    if len(rest) == 1:
+        last = rest[0]
+
+        def child_filter(c):
+            children = c[first_i].children
+            children.append(c[last])
+            return build(children)
+
+        return child_filter
+    if not rest:  # pragma: no cover - lark expands a lone list itself
+        return None
+    pick = itemgetter(*rest)
+
+    def child_filter(c):
+        children = c[first_i].children
+        children += pick(c)
+        return build(children)
+
+    return child_filter
 
 
 def _build_tables(grammar: str, lower: _Lower) -> tuple[dict, bool]:
@@ -1192,26 +1391,26 @@ class _Driver:
         value_stack: list = []
         push_state = state_stack.append
         push_value = value_stack.append
-        pop_state = state_stack.pop
-        pop_value = value_stack.pop
         ps = _DriverState(self.conf, state_stack, value_stack)
         tok = None
         for tok in lexer.lex(text, ps):
             typ = tok.type
             while True:
-                act = rows[state_stack[-1]].get(typ)
-                if act is None:
-                    raise _SyntaxStop(tok, {s for s in rows[state_stack[-1]] if s.isupper()})
+                try:  # (a subscript is cheaper than .get; a missing action is rare)
+                    act = rows[state_stack[-1]][typ]
+                except KeyError:
+                    raise _SyntaxStop(tok, {s for s in rows[state_stack[-1]] if s.isupper()}) from None
                 if type(act) is int:
                     push_state(act)
                     push_value(tok)
                     break
                 size, origin, cb = act
-                if size == 1:
-                    pop_state()
+                if size == 1:  # the most common: replace the top in place
                     if cb is not None:
-                        push_value(cb([pop_value()]))
-                elif size:
+                        value_stack[-1] = cb([value_stack[-1]])
+                    state_stack[-1] = rows[state_stack[-2]][origin]
+                    continue
+                if size:
                     args = value_stack[-size:]
                     del value_stack[-size:]
                     del state_stack[-size:]

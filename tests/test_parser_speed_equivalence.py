@@ -1,0 +1,214 @@
+"""The parser's speed-ups build exactly what the plain forms build (no timing here).
+
+The parser takes shortcuts on its hot path: spans and expression nodes made without the
+dataclass constructors, lark's child filters specialised by shape, a token regex with its
+alternatives reordered and unnamed, operator reduction inlined in the precedence climb.
+Each is checked here against an independent reference: the constructors themselves,
+lark's own ``ChildFilterLALR``, the token regex in its original named-group form, and
+spans written out by hand.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import pickle
+import random
+import re
+from pathlib import Path
+
+import pytest
+
+from ppme_analysis import ir
+from ppme_analysis.syntax import parser as ps
+
+ROOT = Path(__file__).resolve().parents[1]
+TEXTS = [p.read_bytes().decode("utf-8", "replace").replace("\x00", " ")
+         for p in sorted((ROOT / "examples").glob("**/*.ppme"))]
+
+
+def _dump(x):
+    """Everything of an IR value, spans and ann included (dataclass equality skips them)."""
+    if isinstance(x, ir.Node):
+        return (type(x).__name__, [(k, _dump(v)) for k, v in vars(x).items()])
+    if isinstance(x, ir.Span):
+        return ("Span", x.line, x.col, x.end_line, x.end_col)
+    if isinstance(x, (tuple, list)):
+        return (type(x).__name__, [_dump(y) for y in x])
+    if isinstance(x, dict):
+        return ("dict", [(k, _dump(v)) for k, v in x.items()])
+    return (type(x).__name__, repr(x))
+
+
+# --------------------------------------------------------------------------- spans and nodes
+
+
+def test_fast_span_is_a_real_frozen_span():
+    sp = ps._mkspan(3, 5, 4, 9)
+    ref = ir.Span(3, 5, 4, 9)
+    assert type(sp) is ir.Span
+    assert (sp.line, sp.col, sp.end_line, sp.end_col) == (3, 5, 4, 9)
+    assert sp == ref and hash(sp) == hash(ref) and repr(sp) == repr(ref)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sp.line = 1
+    assert pickle.loads(pickle.dumps(sp)) == ref
+    assert copy.deepcopy(sp) == ref
+    assert sp.contains(4, 8) and not sp.contains(4, 9)
+
+
+@pytest.mark.parametrize("make, cls", [
+    (ps._Name, ir.Name), (ps._Num, ir.Num), (ps._Attr, ir.Attr), (ps._BinOp, ir.BinOp),
+    (ps._Unary, ir.Unary), (ps._Call, ir.Call), (ps._Let, ir.Let),
+])
+def test_node_factories_build_what_the_constructors_build(make, cls):
+    content = [f.name for f in dataclasses.fields(cls) if f.name not in ("span", "ann")]
+    values = [f"v{k}" for k in range(len(content))]
+    sp = ir.Span(1, 2, 1, 7)
+    fast = make(*values, sp)
+    real = cls(*values, span=sp)
+    assert type(fast) is cls
+    assert list(vars(fast).items()) == list(vars(real).items())  # same attributes, same order
+    assert fast == real and fast.span is sp
+    assert fast.ann == {} and fast.ann is not make(*values, sp).ann  # a fresh dict per node
+
+
+# --------------------------------------------------------------------------- child filters
+
+
+def _filter_specs():
+    st = ps._get()
+    grammar = ps.GRAMMAR_PATH.read_text(encoding="utf-8")
+    tables = ps._load_tables(ps._tables_file(grammar), grammar)
+    if tables is None:  # no cache (an unwritable home): build them
+        tables, _ = ps._build_tables(grammar, st["lower"])
+    out = []
+
+    def walk(spec):
+        if spec[0] == "filter":
+            out.append(spec)
+            walk(spec[3])
+        elif spec[0] == "expand1":
+            walk(spec[1])
+
+    for _size, _origin, spec in tables["reductions"]:
+        walk(spec)
+    return out
+
+
+def test_specialised_child_filters_agree_with_lark():
+    from lark.parse_tree_builder import ChildFilterLALR
+
+    rng = random.Random(7)
+    specs = _filter_specs()
+    assert len(specs) > 30
+    specialised = 0
+    for _kind, to_include, append_none, inner_spec in specs:
+        tree_data = inner_spec[1] if inner_spec[0] == "tree" else None
+        fast = ps._compiled_filter(to_include, append_none, list, tree_data)
+        if fast is None:
+            continue  # the general loop, which is lark's own algorithm
+        specialised += 1
+        reference = ChildFilterLALR([tuple(x) for x in to_include], append_none, list)
+        for _ in range(5):
+            n = max(i for i, _e, _n in to_include) + 1
+
+            def children():
+                kids = []
+                for k in range(n):
+                    if any(i == k and e for i, e, _n in to_include):
+                        kids.append(ps._Tree("helper", [f"h{k}.{j}" for j in range(rng.randint(1, 4))]))
+                    else:
+                        kids.append(f"c{k}")
+                return kids
+
+            state = rng.getstate()
+            got = fast(children())
+            rng.setstate(state)
+            want = reference(children())
+            if tree_data is not None:
+                assert isinstance(got, ps._Tree) and got.data == tree_data
+                got = got.children
+            assert list(got) == list(want), (to_include, append_none)
+    assert specialised > 30
+
+
+# --------------------------------------------------------------------------- the token regex
+
+_S = ps._SUPERSCRIPTS
+# the token regex as it was first written: named groups, in the grammar's order
+_REFERENCE_TOKEN = re.compile(r"[ \t\f]*(?:" + "|".join([
+    r"(?P<NL>(?:(?:#[^\n]*)?\r?\n[\t ]*)+)",
+    r"(?P<NUMBER>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)",
+    rf"(?P<WORD>(?:[^\W\d{_S}]|_)[^\W{_S}]*)",
+    r'(?P<STRING>"(?:[^"\\\n]|\\.)*")',
+    rf"(?P<SUPERSCRIPT>⁻?[{_S}]+)",
+    r"(?P<PUNCT>\*\*|\+=|-=|\*=|/=|<=|>=|==|!=|->|∇²|∇·|[-+*/^<>=()\[\],:.·×≤≥≠∇∂√])",
+]) + ")")
+
+
+def _scan(pattern, text, named):
+    out, pos = [], 0
+    while pos < len(text):
+        m = pattern.match(text, pos)
+        if m is None:
+            out.append(("stop", pos))
+            pos += 1
+            continue
+        kind = m.lastgroup if named else ps._TOKEN_KINDS[m.lastindex]
+        out.append((kind, m.start(m.lastindex), m.end()))
+        pos = m.end()
+    return out
+
+
+def test_token_regex_agrees_with_its_named_group_form():
+    rng = random.Random(3)
+    odd = ["ω", "αβ", "a_ω", "x²", "V⁻¹", "٣", "a٣b", ".5", "a.5", "1.e3", "é", "_1", "ſ", "ǅ", "Ⅻ", "𝑥", "x₁", "\r\n", "#c\n", '"s\\"t"']
+    texts = list(TEXTS)
+    for _ in range(300):
+        base = rng.choice(TEXTS)
+        i = rng.randrange(len(base))
+        texts.append(base[max(0, i - 200):i] + rng.choice(odd) + base[i:i + 200])
+    for text in texts:
+        assert _scan(ps._TOKEN, text, False) == _scan(_REFERENCE_TOKEN, text, True)
+
+
+# --------------------------------------------------------------------------- spans by hand
+
+
+def test_expression_spans_by_hand():
+    e, d = ps.parse_expr("-a² + f(x, 2) p.U")
+    assert d == []
+    # + : from "-" to the end of p.U
+    assert (e.op, e.span) == ("+", ir.Span(1, 1, 1, 18))
+    neg, prod = e.left, e.right
+    assert (neg.op, neg.span) == ("-", ir.Span(1, 1, 1, 4))
+    assert (neg.operand.op, neg.operand.span) == ("^", ir.Span(1, 2, 1, 4))
+    assert neg.operand.right == ir.Num(2) and neg.operand.right.span == ir.Span(1, 3, 1, 4)
+    assert (prod.op, prod.span) == ("*", ir.Span(1, 7, 1, 18))
+    call, attr = prod.left, prod.right
+    assert (call.func, call.span) == ("f", ir.Span(1, 7, 1, 14))
+    assert [a.span for a in call.args] == [ir.Span(1, 9, 1, 10), ir.Span(1, 12, 1, 13)]
+    assert (attr.attr, attr.span, attr.value.span) == ("U", ir.Span(1, 15, 1, 18), ir.Span(1, 15, 1, 16))
+
+
+def test_let_span_runs_from_the_keyword_to_the_value():
+    prog, d = ps.parse("init:\n    let a: scalar = 1 + b   # note\n")
+    assert d == []
+    let = prog.decls[0].body[0]
+    assert let == ir.Let("a", ir.TypeSpec("scalar"), ir.BinOp("+", ir.Num(1), ir.Name("b")))
+    assert let.span == ir.Span(2, 5, 2, 26)
+
+
+def test_expression_depth_limit_still_applies_through_every_shortcut():
+    # operators (climb), attributes and calls each add a level
+    for deep in ("1" + " + 1" * 200, "p" + ".x" * 200, "f(" * 99 + "1" + ")" * 99 + " + a" * 60):
+        e, d = ps.parse_expr(deep)
+        assert e is None and [x.code for x in d] == ["P004"], deep[:40]
+
+
+def test_parse_twice_gives_identical_ir_with_spans():
+    # the parser keeps state between calls (depth table, lexer): nothing may leak
+    for text in TEXTS:
+        a, da = ps.parse(text)
+        b, db = ps.parse(text)
+        assert _dump(a) == _dump(b) and da == db
