@@ -47,7 +47,9 @@ def _frac(x) -> Fraction:
 class Dim:
     """An interned dimension with an SI scale factor (1 for every dimension of an expression)."""
 
-    __slots__ = ("exps", "scale", "__weakref__")
+    # _mul/_div: this Dim's memo of products and quotients, keyed by the other Dim (no
+    # key tuple to build on each of the inference's many products)
+    __slots__ = ("exps", "scale", "_mul", "_div", "__weakref__")
     _interned: dict = {}
 
     exps: tuple[Fraction, ...]
@@ -69,6 +71,8 @@ class Dim:
             d = object.__new__(cls)
             object.__setattr__(d, "exps", exps)
             object.__setattr__(d, "scale", scale)
+            object.__setattr__(d, "_mul", {})
+            object.__setattr__(d, "_div", {})
             cls._interned[key] = d
         return d
 
@@ -109,19 +113,17 @@ class Dim:
     # ------------------------------------------------------------------ arithmetic (memoised)
 
     def __mul__(self, other: "Dim") -> "Dim":
-        key = (self, other)
-        r = _MUL.get(key)
+        r = self._mul.get(other)
         if r is None:
             r = Dim(tuple(a + b for a, b in zip(self.exps, other.exps)), self.scale * other.scale)
-            _MUL[key] = r
+            self._mul[other] = r
         return r
 
     def __truediv__(self, other: "Dim") -> "Dim":
-        key = (self, other)
-        r = _DIV.get(key)
+        r = self._div.get(other)
         if r is None:
             r = Dim(tuple(a - b for a, b in zip(self.exps, other.exps)), self.scale / other.scale)
-            _DIV[key] = r
+            self._div[other] = r
         return r
 
     def __pow__(self, n) -> "Dim":
@@ -193,8 +195,6 @@ def _number(x: float) -> str:
     return r
 
 
-_MUL: dict = {}
-_DIV: dict = {}
 _POW: dict = {}
 _STR: dict = {}
 

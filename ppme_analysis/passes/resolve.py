@@ -23,7 +23,7 @@ from __future__ import annotations
 import bisect
 import keyword
 import re
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from .. import builtins as B
 from .. import ir
@@ -457,12 +457,52 @@ class SourceIndex:
 
     def __init__(self, text: str) -> None:
         self.text = text or ""
-        self.starts = [0] + [m.end() for m in re.finditer("\n", self.text)]
+        # the offset of each line's start (after every "\n"), as re.finditer would give
+        starts = [0]
+        acc = 0
+        for length in map(len, self.text.split("\n")):
+            acc += length + 1
+            starts.append(acc)
+        starts.pop()
+        self.starts = starts
 
     def offset(self, line: int, col: int) -> int:
         if line < 1 or line > len(self.starts):
             return len(self.text)
         return min(self.starts[line - 1] + col - 1, len(self.text))
+
+    def find_after_keyword(self, span: ir.Span, keyword: str, word: str) -> ir.Span:
+        """``find(span, word, after=(keyword,))`` for the usual layout, where the node's
+        text starts with ``keyword``, blanks and ``word`` on one line: then the span follows
+        from the node's own without searching; anything else takes the general search."""
+        line = span.line
+        starts = self.starts
+        if line and word and line <= len(starts) and span.col >= 1:
+            text = self.text
+            lo = starts[line - 1] + span.col - 1  # the node's start, not clamped
+            k = lo + len(keyword)
+            size = len(text)
+            if span.end_line == line:  # offset() of the end, on the same line
+                hi = min(lo - span.col + span.end_col, size)
+            else:
+                hi = self.offset(span.end_line, span.end_col)
+            if k < hi <= size and text.startswith(keyword, lo) and text[k] in " \t":
+                before = text[lo - 1] if lo else " "
+                q = k + 1
+                while q < hi and text[q] in " \t":
+                    q += 1
+                end = q + len(word)
+                first = word[0]
+                after = text[end] if end < size else " "
+                # the first whole-word `word` after the keyword: only blanks come between
+                # (a word character is what \w matches: alphanumeric or "_")
+                if (end <= hi and text.startswith(word, q)
+                        and not (before.isalnum() or before == "_")
+                        and (first.isalnum() or first == "_")
+                        and not (after.isalnum() or after == "_")):
+                    col = span.col + (q - lo)
+                    return _make_span(line, col, line, col + len(word))
+        return self.find(span, word, after=(keyword,))
 
     def position(self, off: int) -> tuple[int, int]:
         i = bisect.bisect_right(self.starts, off) - 1
@@ -496,6 +536,32 @@ class SourceIndex:
 _WORDS: dict[str, re.Pattern] = {}
 
 
+def _span_maker():
+    """A constructor of ``ir.Span`` for the hot paths: the frozen dataclass's ``__init__``
+    sets each field through ``object.__setattr__`` and costs about twice as much as
+    filling its four slots directly (resolve makes a span per local, call and p.U). Only
+    for the Span this was written against: four slots, no __post_init__."""
+    Span = ir.Span
+    names = ("line", "col", "end_line", "end_col")
+    if getattr(Span, "__slots__", None) != names or hasattr(Span, "__post_init__"):
+        return Span
+    new = object.__new__
+    set_line, set_col, set_end_line, set_end_col = (getattr(Span, n).__set__ for n in names)
+
+    def make(line: int, col: int, end_line: int, end_col: int) -> ir.Span:
+        span = new(Span)
+        set_line(span, line)
+        set_col(span, col)
+        set_end_line(span, end_line)
+        set_end_col(span, end_col)
+        return span
+
+    return make
+
+
+_make_span = _span_maker()
+
+
 def _word(w: str) -> re.Pattern:
     p = _WORDS.get(w)
     if p is None:
@@ -521,14 +587,14 @@ def attr_span(node: ir.Attr) -> ir.Span:
     """The span of ``.U`` 's name in ``p.U`` (the IR spans the whole ``p.U``)."""
     sp = node.span
     if sp.line and sp.end_col - len(node.attr) >= 1:
-        return ir.Span(sp.end_line, sp.end_col - len(node.attr), sp.end_line, sp.end_col)
+        return _make_span(sp.end_line, sp.end_col - len(node.attr), sp.end_line, sp.end_col)
     return sp
 
 
 def func_span(node: ir.Call) -> ir.Span:
     sp = node.span
     if sp.line:
-        return ir.Span(sp.line, sp.col, sp.line, sp.col + len(node.func))
+        return _make_span(sp.line, sp.col, sp.line, sp.col + len(node.func))
     return sp
 
 
@@ -556,6 +622,16 @@ class Where:
     random_ok: bool = False
     param_index: int | None = None  # resolving the value of the param with this index
     quiet: bool = False  # the block's set is unknown: its bare names were already reported
+
+
+def _replace(w: Where, **changes) -> Where:
+    """``dataclasses.replace`` for ``Where``, without its per-call field introspection
+    (a new Where per block and loop)."""
+    new = object.__new__(Where)
+    d = new.__dict__
+    d.update(w.__dict__)
+    d.update(changes)
+    return new
 
 
 # --------------------------------------------------------------------------- the pass
@@ -586,6 +662,13 @@ class Resolver:
         for b in B.BUILTINS.values():
             typ = B.name_type(b) if b.kind == B.NAME else T.FUNCTION_T
             self.table.add(self.table.builtins, S.Symbol(b.name, S.BUILTIN, type=typ, builtin=b))
+        # one (prop,) tuple per property for ann["symbols"] of p.U: fewer objects to track
+        self._one_symbol: dict[int, tuple] = {}
+        # looked up for every name (find)
+        self._globals = self.table.globals
+        self._builtins = self.table.builtins
+        self._global_symbols = self.table.globals.symbols
+        self._builtin_symbols = self.table.builtins.symbols
 
     def report(self, rule: type[Rule], span: ir.Span, **args) -> None:
         self.ctx.report(rule(span, **args))
@@ -604,7 +687,7 @@ class Resolver:
         for d in decls:
             if isinstance(d, ir.Param):
                 if d.value is not None:
-                    self.expr(d.value, replace(top, param_index=n_params))
+                    self.expr(d.value, _replace(top, param_index=n_params))
                 n_params += 1
             elif isinstance(d, ir.Domain):
                 for iv in d.axes:
@@ -621,11 +704,11 @@ class Resolver:
             elif isinstance(d, ir.Contact):
                 nl = self.global_ref(d.nlist, S.NLIST, self.src.find(d.span, d.nlist, after=("on",)), "neighbour list")
                 if d.init is not None:
-                    self.expr(d.init, replace(top, nlists=(d.nlist,) if nl else ()))
+                    self.expr(d.init, _replace(top, nlists=(d.nlist,) if nl else ()))
             elif isinstance(d, ir.Extern):
                 self.extern(d)
             elif isinstance(d, ir.Init):
-                self.block(d.body, replace(top, random_ok=True), "init", d)
+                self.block(d.body, _replace(top, random_ok=True), "init", d)
             elif isinstance(d, ir.Timeloop):
                 for e in (d.dt, d.steps, d.until):
                     if e is not None:
@@ -730,7 +813,7 @@ class Resolver:
                     self.expr(iv.hi, top)
         if d.name not in self.set_decls or self.set_decls[d.name] is not d:
             return  # a duplicate set: already reported
-        w = replace(top, prop_set=d.name, random_ok=True)
+        w = _replace(top, prop_set=d.name, random_ok=True)
         for p in d.props:
             if p.init is not None:
                 self.expr(p.init, w)
@@ -783,7 +866,7 @@ class Resolver:
         for s in stmts:
             if isinstance(s, ir.Let):
                 scope.pending.setdefault(s.name, s)
-        w = replace(where, scope=scope)
+        w = _replace(where, scope=scope)
         for s in stmts:
             self.stmt(s, w)
         return scope
@@ -791,16 +874,18 @@ class Resolver:
     def stmt(self, s: ir.Stmt, w: Where) -> None:
         if isinstance(s, ir.Let):
             self.expr(s.value, w)
-            sym = S.Symbol(s.name, S.LOCAL, node=s, span=self.src.find(s.span, s.name, after=("let",)))
+            sym = S.Symbol(s.name, S.LOCAL, node=s, span=self.src.find_after_keyword(s.span, "let", s.name))
             if s.type is not None and s.type.kind is not None:
                 sym.type = T.from_spec(s.type, self.table.dim)
-            first = w.scope.symbols.get(s.name)
+            block_symbols = w.scope.symbols
+            first = block_symbols.get(s.name)
             if first is not None:
                 self.report(DuplicateDefinition, sym.span, what=first.kind_word, id=s.name, owner=" in this block",
                             first=f"first defined at line {first.span.line or '?'}")
                 s.ann["symbol"] = first
                 return
-            self.table.add(w.scope, sym)
+            block_symbols[s.name] = sym  # what table.add does for a new name
+            self.table.symbols.append(sym)
             s.ann["symbol"] = sym
         elif isinstance(s, ir.Assign):
             self.expr(s.value, w)
@@ -877,8 +962,8 @@ class Resolver:
                     return
 
     def foreach(self, s: ir.Foreach, w: Where) -> None:
-        var_span = self.src.find(s.span, s.var, after=("foreach",))
-        inner = replace(w, in_loop=w.in_loop or w.integrate is not None)
+        var_span = self.src.find_after_keyword(s.span, "foreach", s.var)
+        inner = _replace(w, in_loop=w.in_loop or w.integrate is not None)
         sets: tuple[str, ...] = ()
         quiet = False
         if s.neighbours_of is None:
@@ -894,7 +979,7 @@ class Resolver:
             if nl is not None:
                 sets = tuple(self.nlist_decls[nl.name].sets)
                 s.ann["nlist"] = nl
-                inner = replace(inner, nlists=w.nlists + (nl.name,))
+                inner = _replace(inner, nlists=w.nlists + (nl.name,))
             else:
                 quiet = True
         scope = self.table.new_scope("foreach", w.scope, s)
@@ -905,7 +990,7 @@ class Resolver:
         s.ann["symbol"] = var
         # the loop variable and the body's locals share one scope: `let p` in the body
         # of `foreach p` is a duplicate, not a shadow
-        self.block(s.body, replace(inner, scope=scope.parent), "foreach", s, scope=scope)
+        self.block(s.body, _replace(inner, scope=scope.parent), "foreach", s, scope=scope)
 
     def neighbour_list(self, s: ir.Foreach, w: Where) -> S.Symbol | None:
         pname = s.neighbours_of or ""
@@ -950,7 +1035,7 @@ class Resolver:
         set_sym = self.global_ref(s.set, S.SET, self.src.find(s.span, s.set, after=(s.method,)), "particle set")
         if set_sym is not None:
             s.ann["set_symbol"] = set_sym
-        inner = replace(w, integrate=s.set if set_sym else None, in_loop=False, quiet=w.quiet or set_sym is None)
+        inner = _replace(w, integrate=s.set if set_sym else None, in_loop=False, quiet=w.quiet or set_sym is None)
         seen: dict[str, ir.Equation] = {}
         for st in s.body:
             if isinstance(st, ir.Equation) and set_sym is not None:
@@ -979,13 +1064,13 @@ class Resolver:
             # read the right side as the integrator block it belongs in would, so its bare
             # property names do not give a finding each
             if len(owners) == 1:
-                w = replace(w, integrate=owners[0], in_loop=False)
+                w = _replace(w, integrate=owners[0], in_loop=False)
             else:
-                w = replace(w, quiet=True)
+                w = _replace(w, quiet=True)
         else:
             prop = self.table.property(w.integrate, s.target)
             if prop is None:
-                other = self.find(s.target, replace(w, integrate=None))
+                other = self.find(s.target, _replace(w, integrate=None))
                 if other is not None and other.kind != S.BUILTIN:
                     reason = f"'{s.target}' is a {other.kind_word}, not a property of set '{w.integrate}'"
                     self.report(EquationOnNonProperty, span, id=s.target, reason=reason)
@@ -1024,18 +1109,25 @@ class Resolver:
         """The symbol ``name`` means at ``w``: locals and loop variables, then the current
         particle's properties, then globals, then builtins."""
         scope: S.Scope | None = w.scope
-        g = self.table.globals
-        while scope is not None and scope is not g and scope is not self.table.builtins:
+        g = self._globals
+        b = self._builtins
+        while scope is not g and scope is not None and scope is not b:
             sym = scope.symbols.get(name)
             if sym is not None:
                 return sym
             scope = scope.parent
-        for set_name in (w.prop_set, w.integrate if not w.in_loop else None):
-            if set_name is not None:
-                sym = self.table.property(set_name, name)
-                if sym is not None:
-                    return sym
-        return g.symbols.get(name) or self.table.builtins.symbols.get(name)
+        set_name = w.prop_set
+        if set_name is not None:
+            sym = self.table.properties.get(set_name, _NO_PROPS).get(name)
+            if sym is not None:
+                return sym
+        set_name = w.integrate
+        if set_name is not None and not w.in_loop:
+            sym = self.table.properties.get(set_name, _NO_PROPS).get(name)
+            if sym is not None:
+                return sym
+        sym = self._global_symbols.get(name)
+        return sym if sym is not None else self._builtin_symbols.get(name)
 
     def unresolved(self, name: str, span: ir.Span, w: Where, what: str = "name") -> None:
         if w.quiet:
@@ -1081,6 +1173,11 @@ class Resolver:
         sym = self.find(node.id, w)
         if sym is None:
             self.unresolved(node.id, node.span, w)
+            return
+        kind = sym.kind
+        if kind in _PLAIN_VALUES and (kind != S.PARAM or w.param_index is None):
+            node.ann["symbol"] = sym
+            sym.refs.append(node.span)
             return
         if sym.kind == S.PARAM and w.param_index is not None:
             idx = self.param_index.get(id(sym), -1)
@@ -1142,12 +1239,22 @@ class Resolver:
                 base.ann["misused"] = True
                 return True
             return False
-        self.use(base, sym, base.span)
-        if not sym.sets:
+        base.ann["symbol"] = sym
+        sym.refs.append(base.span)
+        sets = sym.sets
+        if not sets:
             return True  # the loop's set is unknown: reported at the loop
         span = attr_span(node)
-        where = f"set '{sym.sets[0]}'" if len(sym.sets) == 1 else f"'{base.id}'"
-        syms = self.property_of(sym.sets, node.attr, span, where=where, var=base.id)
+        if len(sets) == 1:  # the usual p.U: one set, which has it
+            prop = self.table.properties.get(sets[0], _NO_PROPS).get(node.attr)
+            if prop is not None:
+                ann = node.ann
+                ann["symbol"] = prop
+                ann["symbols"] = (prop,)
+                prop.refs.append(span)
+                return True
+        where = f"set '{sets[0]}'" if len(sets) == 1 else f"'{base.id}'"
+        syms = self.property_of(sets, node.attr, span, where=where, var=base.id)
         if syms:
             node.ann["symbol"] = syms[0]
             node.ann["symbols"] = tuple(syms)
@@ -1156,8 +1263,19 @@ class Resolver:
         return True
 
     def call(self, node: ir.Call, w: Where) -> list[tuple[ir.Expr, Where]]:
+        return [(a, w) for a in self.call_args(node, w)]
+
+    def call_args(self, node: ir.Call, w: Where):
+        """Resolve the called name; returns the arguments that are values (to resolve)."""
         span = func_span(node)
         sym = self.find(node.func, w)
+        if sym is not None and sym.kind == S.BUILTIN:
+            b = sym.builtin
+            if b is not None and b.kind == B.FUNCTION and not b.init_only and B.SET not in b.args:
+                # the usual sqrt(x): a builtin of value arguments
+                node.ann["symbol"] = sym
+                sym.refs.append(span)
+                return node.args
         args = list(node.args)
         if sym is None:
             self.unresolved(node.func, span, w, what="function")
@@ -1188,11 +1306,107 @@ class Resolver:
             self.use(node, sym, span)
             self.report(NotCallable, span, id=node.func, what=sym.kind_word)
             node.ann["misused"] = True
-        return [(a, w) for a in args]
+        return args
 
     # ------------------------------------------------------------------ expressions
     def expr(self, e: ir.Expr | None, w: Where) -> None:
-        """Resolve every name in ``e`` (iteratively: expressions may nest deeply)."""
+        """Resolve every name in ``e``, in source order (pre-order, left to right)."""
+        if e is not None:
+            scope = w.scope
+            inner = None if scope is self._globals or scope is self._builtins or scope is None else scope.symbols
+            self._expr(e, w, 0, inner)
+
+    def _expr(self, node, w: Where, depth: int, inner: dict | None) -> None:
+        # Recursive (a call per node is cheaper than an explicit stack of pairs), with the
+        # common leaves inline in their parent's loop: a local read in its own block (x)
+        # and p.U of a loop variable over one set. ``inner`` is the symbols of w's block
+        # (None at the top level): a name found there is what find() would return. The
+        # parser bounds the depth; a deeper hand-built tree goes to expr_iterative.
+        c = node.__class__
+        if c is _BinOp:
+            if depth > _MAX_RECURSION:
+                self.expr_iterative(node, w)
+                return
+            kids = (node.left, node.right)
+        elif c is _Name or (c is _Attr and node.value.__class__ is _Name):
+            kids = (node,)  # a leaf at the top: the loop below resolves it
+        elif c is _Num:
+            return
+        elif c is _Call:
+            kids = self.call_args(node, w)
+            if not kids:
+                return
+            if depth > _MAX_RECURSION:
+                for a in kids:
+                    self.expr_iterative(a, w)
+                return
+        elif c is _Attr:
+            if depth > _MAX_RECURSION:
+                self.expr_iterative(node, w)
+            elif node.value is not None:
+                self._expr(node.value, w, depth + 1, inner)
+            return
+        elif c is _Reduction:
+            for sub, where in self.reduction(node, w):
+                if depth > _MAX_RECURSION:
+                    self.expr_iterative(sub, where)
+                else:
+                    scope = where.scope
+                    inner = None if scope is self._globals or scope is self._builtins or scope is None else scope.symbols
+                    self._expr(sub, where, depth + 1, inner)
+            return
+        elif isinstance(node, ir.Node):
+            kids = sub_expressions(node)
+            if not kids:
+                return
+            if depth > _MAX_RECURSION:
+                self.expr_iterative(node, w)
+                return
+        else:
+            return
+        for k in kids:
+            kc = k.__class__
+            if kc is _Name:
+                sym = inner.get(k.id) if inner is not None else None
+                if sym is not None and sym.kind == _LOCAL:
+                    k.ann["symbol"] = sym
+                    sym.refs.append(k.span)
+                else:
+                    self.name_value(k, w)
+            elif kc is _Attr:
+                base = k.value
+                if base.__class__ is _Name:
+                    sym = inner.get(base.id) if inner is not None else None
+                    if sym is not None and sym.kind == _PARTICLE_VAR and len(sym.sets) == 1:
+                        prop = self.table.properties.get(sym.sets[0], _NO_PROPS).get(k.attr)
+                        if prop is not None:  # p.U, what attr() does when U is found
+                            base.ann["symbol"] = sym
+                            sym.refs.append(base.span)
+                            sp = k.span  # attr_span(k), inline
+                            n = len(k.attr)
+                            if sp.line and sp.end_col - n >= 1:
+                                span = _make_span(sp.end_line, sp.end_col - n, sp.end_line, sp.end_col)
+                            else:
+                                span = sp
+                            ann = k.ann
+                            ann["symbol"] = prop
+                            one = self._one_symbol.get(id(prop))
+                            if one is None:
+                                one = self._one_symbol[id(prop)] = (prop,)
+                            ann["symbols"] = one
+                            prop.refs.append(span)
+                            continue
+                    if not self.attr(k, w):
+                        self.name_value(base, w)
+                else:
+                    self._expr(k, w, depth + 1, inner)
+            elif kc is _Num:
+                continue
+            elif c is not _BinOp or isinstance(k, _Expr):  # (a BinOp's non-Expr side: skipped)
+                self._expr(k, w, depth + 1, inner)
+
+    def expr_iterative(self, e: ir.Expr | None, w: Where) -> None:
+        """Resolve every name in ``e`` with an explicit stack (for any depth)."""
         if e is None:
             return
         Name, Attr, Call, Reduction, Num, BinOp, Expr = ir.Name, ir.Attr, ir.Call, ir.Reduction, ir.Num, ir.BinOp, ir.Expr
@@ -1236,7 +1450,18 @@ class Resolver:
         node.ann["symbol"] = var
         if node.expr is None:
             return []
-        return [(node.expr, replace(w, scope=scope, quiet=w.quiet or set_sym is None))]
+        return [(node.expr, _replace(w, scope=scope, quiet=w.quiet or set_sym is None))]
+
+
+_NO_PROPS: dict = {}
+_LOCAL, _PARTICLE_VAR = S.LOCAL, S.PARTICLE_VAR
+_BinOp, _Name, _Num, _Attr, _Call, _Reduction, _Expr = (
+    ir.BinOp, ir.Name, ir.Num, ir.Attr, ir.Call, ir.Reduction, ir.Expr)
+# Kinds of names that are plain values: reading one needs no further check.
+_PLAIN_VALUES = frozenset((S.LOCAL, S.PARAM, S.PROPERTY))
+# Deeper expressions than this are resolved by the iterative walker (the parser caps the
+# depth well below; hand-built IR need not).
+_MAX_RECURSION = 200
 
 
 def _set_words(sets) -> str:

@@ -232,6 +232,12 @@ euler c:
 
 # --------------------------------------------------------------------------- the pass
 
+_BinOp, _Name, _Num, _Attr, _Expr = ir.BinOp, ir.Name, ir.Num, ir.Attr, ir.Expr
+_SCALAR, _INTEGER, _SCALAR_T, _INTEGER_T = T.SCALAR, T.INTEGER, T.SCALAR_T, T.INTEGER_T
+_MAX_RECURSION = 200  # deeper expressions are typed by Typer.expr_iterative
+_REAL_ARGS = (B.REAL,)
+_Call, _Unary, _BOOLEAN_T, _COMPARE_OPS = ir.Call, ir.Unary, T.BOOLEAN_T, ir.COMPARE_OPS
+
 DIFF_WORDS = {"lap": "∇²", "grad": "∇", "div": "∇·", "partial": "∂/∂"}
 
 
@@ -447,7 +453,137 @@ class Typer:
 
     # ------------------------------------------------------------------ expressions
     def expr(self, e: ir.Expr | None) -> T.Type | None:
-        """Type ``e`` and everything in it, bottom-up without recursion."""
+        """Type ``e`` and everything in it, bottom-up; returns ``e``'s type."""
+        if e is None:
+            return None
+        return self._expr(e, 0)
+
+    def _expr(self, n, depth: int) -> T.Type | None:
+        # Recursive, bottom-up, visiting children last to first as expr_iterative does (so
+        # reports come in the same order); a call per inner node is much cheaper than an
+        # explicit stack of (node, visited) pairs. Leaves (names, numbers, p.U) are typed
+        # inline in their parent's loop: most nodes are leaves, and a call for each would
+        # cost more than typing it. The parser bounds the depth; a deeper hand-built tree
+        # goes to expr_iterative. Returns what ann["type"] now holds.
+        c = n.__class__
+        leaf = c is _Name or c is _Num or (c is _Attr and n.value.__class__ is _Name)
+        if leaf:
+            kids = (n,)  # a leaf at the top: the loop below types it
+        elif depth > _MAX_RECURSION:
+            return self.expr_iterative(n)
+        elif c is _BinOp:
+            kids = (n.right, n.left)
+        elif c is _Call:
+            kids = n.args
+            if len(kids) > 1:
+                kids = kids[::-1]
+        elif c is _Unary:
+            kids = (n.operand,)
+        else:
+            get = _EXPR_CHILDREN.get(c)
+            kids = get(n) if get is not None else tuple(n.children())
+            if len(kids) > 1:
+                kids = kids[::-1]
+        a = b = None  # the types of the last two children typed (left and right of a BinOp)
+        for k in kids:
+            kc = k.__class__
+            if kc is _Name:
+                ann = k.ann
+                sym = ann.get("symbol")
+                t = sym.type if sym is not None and not ann.get("misused") else None
+                if t is not None:
+                    ann["type"] = t
+                else:
+                    t = ann.get("type")
+            elif kc is _Num:
+                v = k.value
+                t = _INTEGER_T if k.unit is None and (v.__class__ is int or (
+                    isinstance(v, int) and v.__class__ is not bool)) else _SCALAR_T
+                k.ann["type"] = t
+            elif kc is _Attr and k.value.__class__ is _Name:
+                base = k.value  # p.U: the particle p, then the property
+                ann = base.ann
+                sym = ann.get("symbol")
+                t = sym.type if sym is not None and not ann.get("misused") else None
+                if t is not None:
+                    ann["type"] = t
+                ann = k.ann
+                prop = ann.get("symbol")
+                syms = ann.get("symbols") if prop is not None else None
+                if prop is not None and (not syms or (len(syms) == 1 and syms[0] is prop)):
+                    t = prop.type  # p.U of one set: the property's type
+                else:
+                    t = self.attr(k)
+                if t is not None:
+                    ann["type"] = t
+                else:
+                    t = ann.get("type")
+            elif isinstance(k, _Expr):
+                t = self._expr(k, depth + 1)
+            else:
+                continue
+            b = a
+            a = t
+        if leaf:
+            return a
+        if c is _BinOp:
+            if a is not None and b is not None:
+                ka = a.kind
+                kb = b.kind
+                if (ka == _SCALAR or ka == _INTEGER) and (kb == _SCALAR or kb == _INTEGER):
+                    op = n.op
+                    # two real numbers: binop's result without its checks (none can fail)
+                    if op == "*" or op == "+" or op == "-":
+                        t = _INTEGER_T if ka == _INTEGER and kb == _INTEGER else _SCALAR_T
+                        n.ann["type"] = t
+                        return t
+                    if op == "/":
+                        n.ann["type"] = _SCALAR_T
+                        return _SCALAR_T
+                    if op == "^":
+                        right = n.right
+                        t = _INTEGER_T if ka == _INTEGER and isinstance(right, ir.Num) and isinstance(
+                            right.value, int) else _SCALAR_T
+                        n.ann["type"] = t
+                        return t
+                    if op in _COMPARE_OPS:
+                        n.ann["type"] = _BOOLEAN_T
+                        return _BOOLEAN_T
+            t = self.binop(n)
+        elif c is _Call:
+            t = self.call(n)
+        elif c is _Unary:
+            # -x of a number: the number's type without its precision (what unary() gives)
+            if a is not None and n.op != "not" and (a.kind == _SCALAR or a.kind == _INTEGER):
+                t = a.without_precision() if a.precision else a
+            else:
+                t = self.unary(n)
+        else:
+            rule = self._type_rules
+            if rule is None:
+                rule = self._rules()
+            f = rule.get(c)
+            if f is not None:
+                t = f(n)
+            elif isinstance(n, _Expr):
+                t = self.type_of(n)
+            else:
+                return n.ann.get("type")
+        if t is not None:
+            n.ann["type"] = t
+            return t
+        return n.ann.get("type")
+
+    def _rules(self) -> dict:
+        self._type_rules = {
+            ir.Num: self.num, ir.Name: self.name, ir.Attr: self.attr, ir.Unary: self.unary,
+            ir.BinOp: self.binop, ir.Call: self.call, ir.Diff: self.diff,
+            ir.Reduction: self.reduction, ir.IfExp: self.ifexp,
+        }
+        return self._type_rules
+
+    def expr_iterative(self, e: ir.Expr | None) -> T.Type | None:
+        """``expr`` with an explicit stack, for any depth."""
         if e is None:
             return None
         kids_of = _EXPR_CHILDREN
@@ -672,6 +808,15 @@ class Typer:
             self.report(WrongVectorDimension, n.span,
                         message=f"vec() has {len(n.args)} components but the domain has {self.dim} axes")
             return None
+        if b.args == _REAL_ARGS:  # sqrt(x), min(a, b): every argument a real number
+            types = []
+            for a in n.args:
+                t = a.ann.get("type")
+                if t is None or not (t.kind == _SCALAR or t.kind == _INTEGER):
+                    break
+                types.append(t)
+            else:
+                return b.result_type(types, self.dim)
         types: list[T.Type] = []
         ok = True
         for i, a in enumerate(n.args):

@@ -360,6 +360,9 @@ class _Marker:
 ANY = _Marker("ANY")
 ERR = _Marker("ERR")
 _ONE = Fraction(1)
+_TWO, _HALF, _THIRD = Fraction(2), Fraction(1, 2), Fraction(1, 3)
+_LITERAL_FRACTIONS: dict = {}  # (type, value) of a number literal -> its exact Fraction
+_MISSING = object()
 
 
 class Sym:
@@ -578,12 +581,13 @@ def _sum_leaves(e) -> list:
     """The terms of a chain of + and - (through unary signs), in source order."""
     leaves = []
     stack = [e]
+    BinOp, Unary = ir.BinOp, ir.Unary
     while stack:
         n = stack.pop()
-        if _is_sum(n):
+        if isinstance(n, BinOp) and (n.op == "+" or n.op == "-"):
             stack.append(n.right)
             stack.append(n.left)
-        elif isinstance(n, ir.Unary) and n.op in ("-", "+") and _is_sum(n.operand):
+        elif isinstance(n, Unary) and n.op in ("-", "+") and _is_sum(n.operand):
             stack.append(n.operand)
         else:
             leaves.append(n)
@@ -606,6 +610,9 @@ def _product_factors(e) -> list:
 
 
 _COMPONENTS = ("x", "y", "z")
+_Name, _Num, _BinOp, _Unary, _IfExp, _Reduction, _Attr = (
+    ir.Name, ir.Num, ir.BinOp, ir.Unary, ir.IfExp, ir.Reduction, ir.Attr)
+_MAX_RECURSION = 200  # deeper subtrees are evaluated by _Inference._walk
 
 
 class UnitsPass(Pass):
@@ -668,6 +675,9 @@ class _Inference:
         self._lines: list[str] | None = None
         self._udims: dict[int, Dim | None] = {}
         self._unit_nodes: list = []  # keeps the ids of _udims alive
+        self._lists: tuple = ([], [], [])  # what _eval collects while it walks (see there)
+        self._mixed = False  # whether the sum being evaluated met two units (see _ev)
+        self._propcache: dict[int, object] = {}  # id(property Symbol) -> term of p.U
 
     # ------------------------------------------------------------------ entry
 
@@ -1034,7 +1044,7 @@ class _Inference:
         return tuple(nl.sets) if nl is not None else ()
 
     def _let(self, s: ir.Let) -> None:
-        declared = self._typespec_dim(s.type)
+        declared = self._typespec_dim(s.type) if s.type is not None else None
         if declared is not None and declared is not ERR:
             declared = declared.base if isinstance(declared, Dim) else declared
             if s.value is not None:
@@ -1050,6 +1060,10 @@ class _Inference:
         self.lets[id(s)] = term
         self.let_nodes.append(s)
         self.local_scopes[-1][s.name] = term
+        sym = s.ann.get("symbol")
+        if sym is not None and getattr(sym, "node", None) is s and sym.kind == "local":
+            # from here on every read of this local has the let's term (_symbol_term)
+            self._symcache[id(sym)] = term
 
     def _target_label(self, e) -> str:
         return self._text(e)
@@ -1081,16 +1095,203 @@ class _Inference:
         self._eval(e, _Expect(term, label, code, args))
 
     def _eval(self, root: ir.Expr, expect: _Expect | None = None):
-        """The term of every node of ``root`` (post-order, without recursion), and the
-        checks of its sums and if-expressions. ``expect`` (a statement's target) is
-        compared with each term of a top-level sum rather than the terms with each other,
-        so the message names the target: ``U V² is [1] but ∂U/∂t is [1/s]``."""
+        """The term of every node of ``root`` (post-order), and the checks of its sums and
+        if-expressions. ``expect`` (a statement's target) is compared with each term of a
+        top-level sum rather than the terms with each other, so the message names the
+        target: ``U V² is [1] but ∂U/∂t is [1/s]``."""
+        # self._lists: (sum root, expectation or None) pairs; if-expressions without an
+        # expectation; (node, expectation) pairs of non-sum expressions with a target.
+        # One set of lists for the whole pass, emptied after each expression (_eval does
+        # not nest; a new set is made if it ever did).
+        lists = self._lists
+        if lists[0] or lists[1] or lists[2]:  # left by an aborted walk (or a nested one)
+            outer = lists
+            lists = self._lists = ([], [], [])
+            try:
+                r = self._ev(root, expect, False, 0)
+            finally:
+                self._lists = outer
+        else:
+            r = self._ev(root, expect, False, 0)
+        sums, ifs, direct = lists
+        if sums or ifs or direct:
+            self._finish_checks(sums, ifs, direct)
+            sums.clear()
+            ifs.clear()
+            direct.clear()
+        return r
+
+    def _ev(self, node, exp, in_sum: bool, depth: int):
+        """The term of ``node`` (after those of its children): the recursive form of
+        ``_walk``, visiting and recording in the same order. Leaves (names, numbers, p.U)
+        are evaluated inline in their parent's loop: most nodes are leaves, and a call
+        for each would cost more than its term. The parser bounds the depth; a deeper
+        hand-built subtree goes to ``_walk``."""
+        c = node.__class__
+        if c is _Name or c is _Num:  # a leaf at the top of a statement's expression
+            r = self._leaf(node)
+            if exp is not None and not in_sum:
+                self._lists[2].append((node, exp))
+            return r
+        if depth > _MAX_RECURSION:
+            if in_sum:
+                self._mixed = True  # _walk does not track it: the sum is checked in full
+            return self._walk(node, exp, in_sum, *self._lists)
+        kid_in_sum = False
+        sum_root = False
+        if c is _BinOp:
+            op = node.op
+            if op == "+" or op == "-":
+                if not in_sum:
+                    # A sum: _finish_checks compares its terms (_sum_leaves). While its
+                    # terms are evaluated, self._mixed records whether any + or - of it
+                    # met two different units; when none did, every term has the sum's
+                    # unit and the entry is dropped here (it could only pass).
+                    sum_root = True
+                    sums = self._lists[0]
+                    sum_index = len(sums)
+                    sums.append((node, exp))
+                    outer_mixed = self._mixed
+                    self._mixed = False
+                kid_in_sum = True
+            elif exp is not None and not in_sum:
+                self._lists[2].append((node, exp))
+            kids = (node.left, node.right)
+        elif c is _Unary and (node.op == "-" or node.op == "+"):
+            kids = None
+            r = self._ev(node.operand, exp, in_sum, depth + 1)
+        elif c is _IfExp:
+            kids = None
+            if in_sum:
+                exp = None  # a term of a sum: checked as a whole against the sum
+            if exp is None:
+                self._lists[1].append(node)
+            self._ev(node.cond, None, False, depth + 1)
+            self._ev(node.then, exp, False, depth + 1)
+            self._ev(node.orelse, exp, False, depth + 1)
+            r = self._rule(node)
+        else:
+            if exp is not None and not in_sum:
+                self._lists[2].append((node, exp))
+            if c is _Attr and (sym := node.ann.get("symbol")) is not None and sym.kind == "property":
+                kids = None
+                r = self._property_term(node, sym)  # p.U: the property's unit, p is not a quantity
+            else:
+                if c is _Reduction:
+                    self.particle_vars.append({node.var: (node.set,)})
+                kids = self._kids(node)
+        if kids is not None:
+            terms = self.terms
+            symcache = self._symcache
+            a = b = None  # the terms of the last two children (left and right of a BinOp)
+            for k in kids:
+                kc = k.__class__
+                if kc is _Name:
+                    sym = k.ann.get("symbol")
+                    r = symcache.get(id(sym)) if sym is not None else None
+                    if r is None:
+                        r = self._name_term(k, sym)
+                elif kc is _Num and k.unit is None:
+                    r = ANY if k.value == 0 else DIMENSIONLESS
+                elif kc is _Attr and (sym := k.ann.get("symbol")) is not None and sym.kind == "property":
+                    r = self._property_term(k, sym)
+                else:
+                    b, a = self._ev(k, None, kid_in_sum, depth + 1), b
+                    continue
+                terms[id(k)] = r  # (ids are stable: the program keeps every node alive)
+                if r.__class__ is Dim:
+                    k.ann["dim"] = r
+                else:
+                    self.pending_nodes.append(k)
+                b, a = r, b
+            if c is _BinOp:
+                op = node.op
+                if kid_in_sum:  # + or -
+                    if a.__class__ is Dim and b.__class__ is Dim:
+                        r = a  # (the sum check compares the terms)
+                        if a is not b:
+                            self._mixed = True
+                    else:
+                        r = self._binop(node, a, b)
+                        self._mixed = True
+                    if sum_root:
+                        if not self._mixed and (exp is None or (r is exp.term and r.__class__ is Dim)):
+                            sums[sum_index] = None
+                        self._mixed = outer_mixed
+                elif a.__class__ is Dim and b.__class__ is Dim:
+                    if op == "*" or op == "·" or op == "×":
+                        r = a * b
+                    elif op == "/":
+                        r = a / b
+                    else:
+                        r = self._binop(node, a, b)
+                else:
+                    r = self._binop(node, a, b)
+            else:
+                r = self._rule(node)
+                if c is _Reduction:
+                    self.particle_vars.pop()
+        self.terms[id(node)] = r
+        if r.__class__ is Dim:
+            node.ann["dim"] = r
+        else:
+            self.pending_nodes.append(node)
+        return r
+
+    def _leaf(self, node):
+        """The term of a name or a number, recorded."""
+        if node.__class__ is _Name:
+            sym = node.ann.get("symbol")
+            r = self._symcache.get(id(sym)) if sym is not None else None
+            if r is None:
+                r = self._name_term(node, sym)
+        else:
+            r = (ANY if node.value == 0 else DIMENSIONLESS) if node.unit is None else self._rule(node)
+        self.terms[id(node)] = r
+        if r.__class__ is Dim:
+            node.ann["dim"] = r
+        else:
+            self.pending_nodes.append(node)
+        return r
+
+    def _property_term(self, node: ir.Attr, sym):
+        """``_attr`` of ``p.U`` whose symbol is the property ``sym``: for a loop variable p,
+        the unit of ``(sym.owner, U)``, the same for every such read (so it is cached)."""
+        base = node.value
+        if node.attr == sym.name and base.__class__ is _Name:
+            bsym = base.ann.get("symbol")
+            if bsym is not None and bsym.kind == "particle-var":
+                r = self._propcache.get(id(sym))
+                if r is not None:
+                    return r
+                if sym.owner:
+                    r = self.props.get((sym.owner, node.attr))
+                    if r is not None:
+                        self._mark_used(r)
+                        self._propcache[id(sym)] = r
+                        return r
+        return self._attr(node)
+
+    def _name_term(self, node, sym):
+        """The term of a name that is not in the symbol cache yet (or a local)."""
+        if sym is not None and sym.kind == "local":
+            if sym.node is not None:
+                # a local after its let: the let's term (what _symbol_term gives)
+                r = self.lets.get(id(sym.node))
+                if r is not None:
+                    return r
+            return self._name(node)
+        r = self._name(node)
+        if sym is not None:
+            self._symcache[id(sym)] = r
+        return r
+
+    def _walk(self, root, expect, root_in_sum: bool, sums: list, ifs: list, direct: list):
+        """``_ev`` without recursion (for any depth): the terms of ``root``'s subtree, and
+        its sums, if-expressions and direct checks appended to the lists given."""
         terms = self.terms
         rule = self._rule
-        sums: list = []  # (sum root, expectation or None)
-        ifs: list = []  # if-expressions without an expectation
-        direct: list = []  # (node, expectation): a non-sum expression with a target
-        stack = [(root, False, expect, False)]
+        stack = [(root, False, expect, root_in_sum)]
         BinOp, Unary, IfExp, Reduction = ir.BinOp, ir.Unary, ir.IfExp, ir.Reduction
         Num, Name = ir.Num, ir.Name
         pending = self.pending_nodes
@@ -1178,10 +1379,19 @@ class _Inference:
                 pending.append(node)
             if exp is not None and not in_sum:
                 direct.append((node, exp))
+        return tget(id(root), ERR)
+
+    def _finish_checks(self, sums: list, ifs: list, direct: list) -> None:
         # Checks whose sides are already the same Dim can neither fail nor determine an
         # unknown: most of them, so they are not even recorded.
+        if not sums and not ifs and not direct:
+            return
+        tget = self.terms.get
         checks = self.checks
-        for node, exp in sums:
+        for entry in sums:
+            if entry is None:
+                continue  # a sum whose terms all have its unit (see _ev)
+            node, exp = entry
             leaves = _sum_leaves(node)
             if exp is not None:
                 want = exp.term
@@ -1199,7 +1409,6 @@ class _Inference:
             t = tget(id(node), ERR)
             if t is not exp.term or t.__class__ is not Dim:
                 checks.append(Check(exp.code, node, t, exp.term, b_label=exp.label, args=exp.args))
-        return tget(id(root), ERR)
 
     def _kids(self, n) -> tuple:
         c = n.__class__
@@ -1259,7 +1468,7 @@ class _Inference:
         if c is ir.Diff:
             t = self._t(n.operand)
             length = self._diff_length(n)
-            return t_mul(t, t_pow(length, Fraction(2)) if n.op == "lap" else length, -1)
+            return t_mul(t, t_pow(length, _TWO) if n.op == "lap" else length, -1)
         if c is ir.Reduction:
             if n.op == "count" or n.expr is None:
                 return DIMENSIONLESS
@@ -1405,12 +1614,20 @@ class _Inference:
             v = e.value
             if isinstance(v, bool):
                 return None
-            if isinstance(v, int):
-                return Fraction(v)
-            try:
-                return Fraction(repr(float(v))).limit_denominator(10**6)
-            except (ValueError, OverflowError):
-                return None
+            # Fractions are immutable: one per literal value (building one is slow)
+            key = (v.__class__, v)
+            f = _LITERAL_FRACTIONS.get(key, _MISSING)
+            if f is _MISSING:
+                if isinstance(v, int):
+                    f = Fraction(v)
+                else:
+                    try:
+                        f = Fraction(repr(float(v))).limit_denominator(10**6)
+                    except (ValueError, OverflowError):
+                        f = None
+                if len(_LITERAL_FRACTIONS) < 10_000:
+                    _LITERAL_FRACTIONS[key] = f
+            return f
         if isinstance(e, ir.Unary) and e.op in ("-", "+"):
             v = self._constant(e.operand, depth + 1)
             return None if v is None else (-v if e.op == "-" else v)
@@ -1457,7 +1674,7 @@ class _Inference:
         if rule == "root2" or rule == "root3":
             if not args:
                 return ERR
-            return t_pow(args[0], Fraction(1, 2 if rule == "root2" else 3))
+            return t_pow(args[0], _HALF if rule == "root2" else _THIRD)
         if rule == "same" or rule == "same->1":
             first = None
             zeros = []
@@ -1665,8 +1882,10 @@ class _Inference:
             if da is None or db is None or da is db:
                 continue
             self._report_check(ch, da, db)
+        lets = self.lets
         for s in self.let_nodes:
-            d = subst(self.lets.get(id(s), ERR))
+            t = lets.get(id(s), ERR)
+            d = t if t.__class__ is Dim else subst(t)
             if d is not None:
                 s.ann["dim"] = d
         # unknowns: inferred (info, with a fix) or undetermined (warning)
@@ -1850,6 +2069,17 @@ class _Inference:
 
     # ------------------------------------------------------------------ facts
 
+    def _local_dims(self) -> dict:
+        """{(name, line, col): Dim or None} of every let."""
+        out = {}
+        lets = self.lets
+        subst = self._subst
+        for l in self.let_nodes:
+            t = lets.get(id(l), ERR)
+            sp = l.span
+            out[(l.name, sp.line, sp.col)] = t if t.__class__ is Dim else subst(t)
+        return out
+
     def _facts(self, program: ir.Program) -> dict:
         s = self._subst
         props: dict[str, dict[str, Dim | None]] = {}
@@ -1866,7 +2096,7 @@ class _Inference:
             "params": {n: s(t) for n, t in self.params.items()},
             "properties": props,
             "contacts": {n: s(t) for n, t in self.contacts.items()},
-            "locals": {(l.name, l.span.line, l.span.col): s(self.lets.get(id(l), ERR)) for l in self.let_nodes},
+            "locals": self._local_dims(),
             "domains": {n: s(t) for n, t in self.domain_len.items()},
             "time": self.time,
             "outputs": {to: {c: s(t) for c, (t, _) in cols.items()} for to, cols in self.outputs.items()},
