@@ -569,3 +569,60 @@ def test_same_text_over_different_sets_is_not_redundant():
     src = TWO_SETS.format(other="b").replace("sum(norm(p.v) for p in a)",
                                              "sum(norm(p.v) + norm(p.v) for p in a)")
     assert found(lint(src)) == [(line_of(src, "sa = "), "O002")]
+
+
+# --------------------------------------------------------------------------- two methods
+
+
+def _operator_outcome(src: str, summarised: bool):
+    """Diagnostics and facts of the operators and liveness passes, computed from the scene
+    model's one-walk summaries or (``summarised=False``) by walking every expression."""
+    from ppme_analysis import passes
+    from ppme_analysis.passes.liveness import scene_model
+
+    ctx = check(src, stop_after="units")
+    model = scene_model(ctx)
+    if not summarised:
+        model.expr_info.clear()  # every expression looks unsummarised: the passes walk it
+    for name in ("operators", "liveness"):
+        ctx.current_pass = name
+        passes.get_pass(name)().apply(ctx)
+
+    def where(n):
+        return (type(n).__name__, n.span.line, n.span.col, n.span.end_col)
+
+    ops, live = ctx.facts["operators"], ctx.facts["liveness"]
+    return (
+        [(d.code, d.span, d.message, d.fixes) for d in ctx.diagnostics],
+        [(where(h.node), where(h.level), where(h.inner), h.cost, h.conditional)
+         for h in ops.hoisted],
+        [(g.kind, g.name, where(g.first), [where(r) for r in g.repeats]) for g in ops.redundant],
+        [(b.region, [(f.name, where(f.node), f.props, [where(u) for u in f.uses])
+                     for f in b.fields]) for b in ops.derived],
+        {k: (v.allocated, v.ghosted, v.ghost_reasons, v.dropped) for k, v in live.sets.items()},
+        [where(s) for s in live.dead],
+    )
+
+
+@pytest.mark.parametrize("name", ["dem_avalanche", "gray_scott", "lennard_jones"])
+def test_summaries_give_what_walking_every_expression_gives(name):
+    src = (EXAMPLES / f"{name}.ppme").read_text(encoding="utf-8")
+    # and with repeats, invariants and reductions inside loops and integrators added
+    lines = src.split("\n")
+    for i in range(len(lines) - 1, 0, -1):
+        if lines[i].lstrip().startswith(("let ", "∂")) and len(lines[i]) < 90:
+            lines.insert(i + 1, lines[i].replace("let ", "let _again_", 1))
+    for variant in (src, "\n".join(lines)):
+        assert _operator_outcome(variant, True) == _operator_outcome(variant, False)
+
+
+def test_summaries_of_reductions_and_invariants_match_the_walk():
+    src = TWO_SETS.format(other="b").replace(
+        "∂pos/∂t = v\n    leapfrog b:",
+        "∂pos/∂t = v + sum(p.v for p in b) / sqrt(dt dt + dt)\n    leapfrog b:")
+    summarised = _operator_outcome(src, True)
+    assert summarised == _operator_outcome(src, False)
+    # the whole right side is hoisted out of `leapfrog a`: reduction 20, sqrt 8, and one
+    # each for the division, the product and the sum inside the root
+    (hoist,) = summarised[1]
+    assert hoist[0][0] == "BinOp" and hoist[1][0] == "Integrate" and hoist[3] == 20 + 8 + 3

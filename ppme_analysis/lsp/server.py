@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import concurrent.futures
+import gc
 import logging
 import os
 import sys
@@ -60,6 +61,10 @@ class PpmeLanguageServer(LanguageServer):
         self.validated: set[int] = set()  # ids of the configs whose selectors were checked
         self.show_info = False  # initializationOptions "showInfo": as ppme-lint --show-info
         self.loop: asyncio.AbstractEventLoop | None = None
+        # main() sets this in the server process: the cyclic garbage collector runs once
+        # after each analysis has been answered instead of in the middle of the next one
+        self.collect_after_analysis = False
+        self.collect_pending = False
 
     # ---- settings
     def settings(self, path: str):
@@ -129,6 +134,7 @@ class PpmeLanguageServer(LanguageServer):
             return A.analyse(text, path, self.settings(path), version=key, encoding=self.encoding)
 
     def _store(self, uri: str, a: A.Analysis) -> A.Analysis:
+        self._schedule_collect()
         doc = self.document(uri)
         if a.version == self._key(doc) and a.text == doc.source:
             self.analyses[uri] = a
@@ -136,6 +142,21 @@ class PpmeLanguageServer(LanguageServer):
                     d.code.startswith("P") for d in a.diagnostics):
                 self.last_good[uri] = a
         return a
+
+    # ---- garbage (see manage_garbage_collection)
+    def _schedule_collect(self) -> None:
+        if not self.collect_after_analysis or self.collect_pending:
+            return
+        self.collect_pending = True
+        # after the answer: a push is sent in this same step of the event loop, a pulled
+        # report by pygls right after the handler returns
+        loop = asyncio.get_running_loop()
+        loop.call_later(0.01, lambda: loop.run_in_executor(self.worker, self._collect))
+
+    def _collect(self) -> None:
+        with self.lock:  # in the worker, between analyses
+            self.collect_pending = False
+            gc.collect()
 
     async def analyse_async(self, uri: str) -> A.Analysis:
         """The analysis of the document's current text, computed in the worker thread (one
@@ -392,8 +413,31 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(stream=sys.stderr, level=getattr(logging, args.log_level),
                         format="ppme-lsp %(levelname)s %(name)s: %(message)s")
+    manage_garbage_collection(server)
     server.start_io()
     return 0
+
+
+# The cyclic garbage collector in the server process. An analysis leaves the previous one's
+# IR behind as cyclic garbage (nodes and the annotations pointing back at them), which only
+# the collector frees, and allocates some hundred thousand objects of its own. Left to its
+# thresholds, the collector runs in the middle of the next analysis, and now and then walks
+# the whole heap there (modules, grammar and unit tables too): 40 to 260 ms of a 2,000-line
+# file's analysis. In the server process the automatic collector is off; one collection
+# runs in the worker after each analysis has been answered (between keystrokes, before the
+# next analysis, which waits for it), and what the server holds for good is loaded first
+# and frozen out of the collections (gc.freeze).
+def manage_garbage_collection(ls: PpmeLanguageServer) -> None:
+    """Load what every analysis uses (passes, grammar), freeze it, and switch the server
+    to one collection after each analysis."""
+    from .. import passes, pipeline
+
+    passes.load_all()
+    pipeline.check("module warm_up\n", "<warm-up>")
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    ls.collect_after_analysis = True
 
 
 if __name__ == "__main__":

@@ -102,13 +102,21 @@ class _Env:
     """A lexical scope frame; ``bare`` = (set, uid) inside an integrator block,
     ``nlist`` = (list, uid of q) inside a neighbour loop (for contact names)."""
 
-    __slots__ = ("names", "parent", "bare", "nlist")
+    __slots__ = ("names", "parent", "bare", "nlist", "seen")
 
     def __init__(self, parent=None, bare=None, nlist=None):
         self.names: dict[str, tuple] = {}
         self.parent = parent
         self.bare = bare
         self.nlist = nlist
+        # name -> what env_lookup found from here. Only this frame's own bindings change
+        # while it is in use (an enclosing block goes on only after this one has ended),
+        # so bind() forgets the one name it binds.
+        self.seen: dict[str, tuple | None] = {}
+
+    def bind(self, name: str, sym: tuple) -> None:
+        self.names[name] = sym
+        self.seen.pop(name, None)
 
 
 @dataclass
@@ -138,6 +146,18 @@ class SceneModel:
     extern_calls: list = field(default_factory=list)
     # id(Name node) that names nothing this model knows (resolve reports it)
     unresolved: set = field(default_factory=set)
+    # Summaries computed in the one walk that resolves the names, so that the operators
+    # and liveness passes need not walk every expression again:
+    # id(expression root) -> (the values it reads: a set, never changed, of the prop,
+    # local and contact symbols of its names and property accesses; the nodes in it that
+    # read across neighbours or apply an operator, in pre-order; the flags of the root);
+    # absent for a root the walk could not summarise (the passes walk it themselves)
+    expr_info: dict[int, tuple] = field(default_factory=dict)
+    # id(node) -> (cost, dep, flags) of the nodes of interest to the operators pass (a
+    # candidate application or a possible loop invariant in them; see _ModelBuilder._v)
+    op_info: dict[int, tuple] = field(default_factory=dict)
+    # id(node) -> what it reads (see subtree_reads); filled on demand
+    op_reads: dict[int, frozenset] = field(default_factory=dict)
 
     def binding(self, sym: tuple) -> Binding | None:
         if sym[0] in ("pvar", "local"):
@@ -184,6 +204,13 @@ class _ModelBuilder:
     def __init__(self, prog: ir.Program):
         self.m = SceneModel(prog)
         self.frames: list[ir.Node] = []  # enclosing loop frames (Foreach, Integrate)
+        self.acc: set = set()  # what the expression being walked reads
+        self.events: list = []  # its across-neighbour reads and operators, in pre-order
+        self.whole = True  # False: the summary of that expression would be incomplete
+        # (symbol, name) -> (the frozenset of symbols a name reads, its binding level):
+        # one frozenset per symbol, not one per occurrence
+        self.name_syms: dict = {}
+        self.prop_syms: dict = {}  # (particle variable, property name) -> see _prop
 
     # ---- declarations
     def build(self) -> SceneModel:
@@ -257,8 +284,9 @@ class _ModelBuilder:
         if isinstance(s, ir.Let):
             self._expr(s.value, env)
             b = self._new_binding("local", s.name, s)
-            env.names[s.name] = ("local", b.uid)
-            self._record_write(s, frozenset({("local", b.uid)}))
+            local = ("local", b.uid)
+            env.bind(s.name, local)
+            self._record_write(s, frozenset((local,)))
         elif isinstance(s, ir.Assign):
             self._expr(s.value, env)
             self._record_write(s, self._target(s.target, env))
@@ -288,7 +316,7 @@ class _ModelBuilder:
             else:
                 sets = (s.set,) if s.set in m.sets else ()
                 b = self._new_binding("particle", s.var, s, sets=sets)
-            inner.names[s.var] = ("pvar", b.uid)
+            inner.bind(s.var, ("pvar", b.uid))
             self._block(s.body, inner)
             self.frames.pop()
         elif isinstance(s, ir.Integrate):
@@ -340,8 +368,205 @@ class _ModelBuilder:
             self._expr(t, env)
         return frozenset()
 
-    # ---- expressions (iteratively: expressions may nest very deeply)
+    # ---- expressions
     def _expr(self, e, env: _Env) -> None:
+        """Resolve the names of an expression and summarise it (``expr_info``)."""
+        if e is None:
+            return
+        acc = self.acc = set()
+        events = self.events = []
+        self.whole = True
+        try:
+            summary = self._v(e, env, 0, len(self.frames), True)
+        except RecursionError:
+            # a hand-built tree deeper than the parser allows: resolve it without
+            # recursion (names already resolved resolve the same way again); the passes
+            # walk it themselves
+            self._expr_iter(e, env)
+            return
+        if self.whole:  # (few objects per statement: the collector walks every one)
+            self.m.expr_info[id(e)] = (acc, events or (), summary[2])
+
+    def _v(self, n, env: _Env, rd: int, depth: int, res: bool) -> tuple:
+        """Resolve the names below ``n`` (``res``; else only read what is resolved) and
+        return what the operators pass needs of ``n``: ``(cost, dep, flags)``.
+
+        Exactly the rules of operators._Operators._info: ``cost`` in operations (0 for a
+        leaf or an all-literal part), ``dep`` the innermost binding level it reads (-1:
+        none), ``flags`` OR-ed from the children: _IMPURE_F (reads something unknown or
+        calls random/gauss/an extern), _DIFF_F (applies an operator), _READS_F (reads a
+        symbol), _INTEREST_F (holds an application the operators pass tracks or a part it
+        may hoist out of a loop). Nodes with _INTEREST_F are kept in ``op_info``.
+        ``depth``: loop frames around the statement; ``rd``: reductions around ``n``.
+        """
+        t = type(n)
+        if t is _BinOp:
+            v = self._v
+            lc, ld, lf = v(n.left, env, rd, depth, res)
+            rc, rdep, rf = v(n.right, env, rd, depth, res)
+            f = lf | rf
+            dep = ld if ld > rdep else rdep
+            if n.op == "^" and not _small_int(n.right):
+                cost = lc + rc + _EXPENSIVE_COST
+                f |= _INTEREST_F  # a power the operators pass merges
+            else:
+                cost = lc + rc + 1
+        elif t is _Name:
+            if res:
+                got = self._name(n, env)
+                if got is not None:
+                    return 0, got[1], _READS_F
+                return 0, -1, (_IMPURE_F if id(n) in self.m.unresolved else 0)
+            m = self.m
+            syms = m.sym.get(id(n))
+            if syms is not None:
+                return 0, _dep_of(syms, m), _READS_F
+            return 0, -1, (_IMPURE_F if id(n) in m.unresolved else 0)
+        elif t is _Num:
+            return 0, -1, 0
+        elif t is _Attr:
+            m = self.m
+            if res:
+                got = self._prop(n, env)
+                if got is not None:  # a property access: a leaf
+                    syms, dep, props, across = got
+                    if props:
+                        self.acc.update(props)
+                    if across:
+                        self.events.append(n)
+                    return 0, dep, _READS_F
+            else:
+                syms = m.sym.get(id(n))
+                if syms is not None:
+                    return 0, _dep_of(syms, m), _READS_F
+            cost, dep, f = self._v(n.value, env, rd, depth, res)
+        elif t is _Call:
+            m = self.m
+            func = n.func
+            if res and func in m.externs:
+                m.extern_calls.append(n)
+            cost, dep, f = 0, -1, 0
+            # the argument of removed() is a set name: nothing to resolve in it
+            sub = res and func != "removed"
+            if not sub:
+                self.whole = False  # the old walks still look into it: let them
+            for a in n.args:
+                c, d, g = self._v(a, env, rd, depth, sub)
+                cost += c
+                f |= g
+                if d > dep:
+                    dep = d
+            if func in _OP_IMPURE or func in m.externs:
+                f |= _IMPURE_F
+                cost += _EXPENSIVE_COST
+            elif func in EXPENSIVE_FUNCS:
+                cost += _EXPENSIVE_COST
+                f |= _INTEREST_F
+            else:
+                cost += 1
+        elif t is _Unary:
+            cost, dep, f = self._v(n.operand, env, rd, depth, res)
+            if n.op == "not":
+                cost += 1
+        elif t is _Diff:
+            if res:
+                self.events.append(n)
+            cost, dep, f = self._v(n.operand, env, rd, depth, res)
+            cost += _BIG_COST
+            f |= _DIFF_F | _INTEREST_F
+        elif t is _Reduction:
+            m = self.m
+            if res:
+                inner = _Env(env)
+                sets = (n.set,) if n.set in m.sets else ()
+                # a reduction is a loop: its variable is bound one frame inside the
+                # enclosing statement loops and reductions
+                b = Binding(len(m.bindings), "reduction", n.var, n, depth + rd, sets=sets)
+                m.bindings.append(b)
+                m.uid_of[id(n)] = b.uid
+                inner.bind(n.var, ("pvar", b.uid))
+            else:
+                inner = env
+            if n.expr is not None:
+                cost, dep, f = self._v(n.expr, inner, rd + 1, depth, res)
+            else:
+                cost, dep, f = 0, -1, 0
+            cost += _BIG_COST
+            own = ("pvar", m.uid_of.get(id(n), -1))
+            reads = subtree_reads(n.expr, m) if n.expr is not None else _NO_READS
+            if own in reads:
+                reads = reads - {own}
+                dep = max((m.bindings[x[1]].level for x in reads if x[0] in ("pvar", "local")),
+                          default=-1)
+            f = (f & ~_READS_F) | (_READS_F if reads else 0)
+        elif t is _IfExp:
+            cost, dep, f = self._v(n.cond, env, rd, depth, res)
+            for c in (n.then, n.orelse):
+                c, d, g = self._v(c, env, rd, depth, res)
+                cost += c
+                f |= g
+                if d > dep:
+                    dep = d
+            cost += 1
+        else:  # an expression kind the operators pass does not know: only its parts
+            cost, dep, f = 0, -1, 0
+            for c in expr_children(n):
+                c, d, g = self._v(c, env, rd, depth, res)
+                cost += c
+                f |= g
+                if d > dep:
+                    dep = d
+        if not f & (_IMPURE_F | _DIFF_F | _READS_F) and t is not _Reduction:
+            cost = 0  # only literals: the compiler folds it
+        elif not f & (_IMPURE_F | _DIFF_F) and cost >= _HOIST_MIN_COST and dep + 2 <= depth + rd:
+            f |= _INTEREST_F  # may be hoisted out of a loop (the operators pass decides)
+        if f & _INTEREST_F:
+            self.m.op_info[id(n)] = (cost, dep, f)
+        return cost, dep, f
+
+    def _prop(self, n: ir.Attr, env: _Env):
+        """_attr for the walk: (symbols, binding level, the property symbols, whether it
+        reads across neighbours) or None, one frozenset per particle variable and name."""
+        base = n.value
+        if type(base) is not _Name:
+            return None
+        m = self.m
+        s = env_lookup(env, base.id, m)
+        if s is None or s[0] != "pvar":
+            return None
+        got = self.prop_syms.get((s, n.attr))
+        if got is None:
+            b = m.bindings[s[1]]
+            props = [("prop", st, n.attr) for st in b.sets if n.attr in m.props[st]]
+            got = self.prop_syms[(s, n.attr)] = (
+                frozenset(props + [s]), b.level, props, b.kind == "neighbour")
+        m.sym[id(n)] = got[0]
+        m.pvar_base.add(id(base))
+        return got
+
+    def _name(self, n: ir.Name, env: _Env):
+        """_resolve_name for the walk: (symbols, binding level, the value symbols among
+        them) or None, with the symbols' frozenset shared by every name resolving to the
+        same thing. Adds the value symbols to what the expression reads."""
+        m = self.m
+        s = env_lookup(env, n.id, m)
+        if s is None or s[0] == "bareprop" or s[0] == "contactvar":
+            syms = self._resolve_name(n, env)
+            if not syms:
+                return None
+            got = (syms, _dep_of(syms, m), [x for x in syms if x[0] in _VALUE_KINDS])
+        else:
+            got = self.name_syms.get(s)
+            if got is None:
+                got = self.name_syms[s] = (
+                    frozenset({s}), _dep_of((s,), m), [s] if s[0] in _VALUE_KINDS else [])
+            m.sym[id(n)] = got[0]
+        if got[2]:
+            self.acc.update(got[2])
+        return got
+
+    # ---- expressions without recursion (a hand-built tree may nest very deeply)
+    def _expr_iter(self, e, env: _Env) -> None:
         if e is None:
             return
         m = self.m
@@ -367,7 +592,7 @@ class _ModelBuilder:
                 b = Binding(len(m.bindings), "reduction", n.var, n, level, sets=sets)
                 m.bindings.append(b)
                 m.uid_of[id(n)] = b.uid
-                inner.names[n.var] = ("pvar", b.uid)
+                inner.bind(n.var, ("pvar", b.uid))
                 if n.expr is not None:
                     stack.append((n.expr, inner, rd + 1))
             elif isinstance(n, ir.Call):
@@ -419,9 +644,87 @@ class _ModelBuilder:
         return syms
 
 
+_BinOp, _Name, _Num, _Attr, _Call = ir.BinOp, ir.Name, ir.Num, ir.Attr, ir.Call
+_Unary, _Diff, _Reduction, _IfExp = ir.Unary, ir.Diff, ir.Reduction, ir.IfExp
+
+# what the builder's summaries need of the operators pass (which imports them from here)
+EXPENSIVE_FUNCS = frozenset(
+    "sqrt cbrt exp expm1 log log1p log2 log10 pow hypot sin cos tan asin acos atan atan2 "
+    "sinh cosh tanh norm normalize".split()
+)
+_OP_IMPURE = frozenset(("random", "gauss", "removed"))
+_HOIST_MIN_COST = 2
+_EXPENSIVE_COST, _BIG_COST = 8, 20
+_IMPURE_F, _DIFF_F, _READS_F, _INTEREST_F = 1, 2, 4, 8
+_NO_READS = frozenset()
+
+
+def _small_int(e) -> bool:
+    # x^n with a small integer n is a few multiplications, not a pow()
+    if isinstance(e, ir.Unary) and e.op == "-":
+        e = e.operand
+    return isinstance(e, ir.Num) and float(e.value).is_integer() and abs(e.value) <= 8
+
+
+def _dep_of(syms, m: SceneModel) -> int:
+    dep = -1
+    for x in syms:
+        if x[0] == "pvar" or x[0] == "local":
+            lv = m.bindings[x[1]].level
+            if lv > dep:
+                dep = lv
+    return dep
+
+
+def subtree_reads(n: ir.Node, m: SceneModel) -> frozenset:
+    """The symbols an expression reads, as the operators pass counts them: the symbols of
+    its names and property accesses, less the variable of each reduction in it."""
+    got = m.op_reads.get(id(n))
+    if got is not None:
+        return got
+    sym = m.sym
+    syms = sym.get(id(n))
+    if syms is not None:
+        return syms
+    acc: set = set()
+    stack = [n]
+    while stack:
+        x = stack.pop()
+        s = sym.get(id(x))
+        if s is not None:
+            acc.update(s)
+            continue
+        t = type(x)
+        if t is _BinOp:
+            stack.append(x.left)
+            stack.append(x.right)
+        elif t is _Num or t is _Name:
+            pass
+        elif t is _Reduction and x is not n:
+            acc.update(subtree_reads(x, m))  # less its own variable
+        else:
+            stack.extend(expr_children(x))
+    if type(n) is _Reduction:
+        acc.discard(("pvar", m.uid_of.get(id(n), -1)))
+    out = m.op_reads[id(n)] = frozenset(acc)
+    return out
+
+
+_UNSEEN = object()
+
+
 def env_lookup(env: _Env | None, name: str, m: SceneModel):
     """Innermost first: locals and loop variables, an integrator's bare properties,
     contact variables of the enclosing neighbour loop, then params and builtins."""
+    if env is None:
+        return _env_lookup(env, name, m)
+    s = env.seen.get(name, _UNSEEN)
+    if s is _UNSEEN:
+        s = env.seen[name] = _env_lookup(env, name, m)
+    return s
+
+
+def _env_lookup(env: _Env | None, name: str, m: SceneModel):
     e = env
     while e is not None:
         s = e.names.get(name)
@@ -677,6 +980,8 @@ class LivenessFacts:
 # --------------------------------------------------------------------------- the pass
 
 _IMPURE = ("random", "gauss", "removed")
+_VALUE_KINDS = frozenset(("prop", "local", "contact"))
+_NOTHING = frozenset()  # what a simple statement writes for every particle of a set
 
 
 def _pos(node: ir.Node) -> str:
@@ -704,6 +1009,24 @@ class LivenessPass(Pass):
             ctx.facts.setdefault("liveness", LivenessFacts())
 
 
+class _Readers:
+    """Who reads whom (outside its own update): the reverse of ``deps``, built when first
+    asked for, since only the message of a value written but never used needs it."""
+
+    def __init__(self, deps: dict):
+        self.deps = deps
+        self.table: dict | None = None
+
+    def get(self, x, default=()):
+        if self.table is None:
+            self.table = {}
+            for t, ds in self.deps.items():
+                for d in ds:
+                    if d != t:
+                        self.table.setdefault(d, set()).add(t)
+        return self.table.get(x, default)
+
+
 class _Liveness:
     def __init__(self, ctx: Context, model: SceneModel, report=None):
         self.ctx = ctx
@@ -724,8 +1047,22 @@ class _Liveness:
     def _reads(self, e) -> set:
         if e is None:
             return set()
-        out: set = set()
         m = self.m
+        info = m.expr_info.get(id(e))
+        if info is not None:  # summarised when the model was built: no walk
+            reads, events = info[0], info[1]
+            for n in events:
+                if type(n) is ir.Diff:
+                    self._diff_ghosts(n)
+                    continue
+                where = None
+                for y in m.sym[id(n)]:
+                    if y[0] == "prop":
+                        if where is None:
+                            where = f"{n.value.id}.{n.attr} at {_pos(n)}"
+                        self.across.setdefault(y, []).append(where)
+            return reads
+        out: set = set()
         for n in expr_walk(e):
             s = m.sym.get(id(n))
             if s:
@@ -807,11 +1144,15 @@ class _Liveness:
             self.read_any |= reads
 
     def _write(self, stmt, targets, value_reads: set, ctl: frozenset):
+        deps = self.deps
         for t in targets:
-            dep = self.deps.setdefault(t, set())
+            dep = deps.get(t)
+            if dep is None:
+                dep = deps[t] = set()
             dep |= value_reads
-            dep |= ctl
-        self.written |= set(targets)
+            if ctl:
+                dep |= ctl
+        self.written.update(targets)
         self.write_stmts.append((stmt, targets))
 
     def _block(self, stmts, ctl: frozenset, through: dict) -> set:
@@ -820,7 +1161,9 @@ class _Liveness:
         particle of their set (definitely, on every path)."""
         done: set = set()
         for s in stmts:
-            done |= self._stmt(s, ctl, through)
+            got = self._stmt(s, ctl, through)
+            if got:
+                done |= got
         return done
 
     def _stmt(self, s, ctl: frozenset, through: dict) -> set:
@@ -829,7 +1172,7 @@ class _Liveness:
             r = self._reads(s.value)
             self._use(r, s, through)
             self._write(s, m.writes.get(id(s), ()), r, ctl)
-            return set()
+            return _NOTHING
         if isinstance(s, ir.Assign):
             r = self._reads(s.value)
             targets = m.writes.get(id(s), frozenset())
@@ -848,7 +1191,7 @@ class _Liveness:
             for t in targets:
                 if t[0] != "local":  # locals always have a value: not tracked for L007
                     through[t] = True
-            return set()
+            return _NOTHING
         if isinstance(s, ir.If):
             r = self._reads(s.cond)
             self._use(r, s, through)
@@ -945,16 +1288,11 @@ class _Liveness:
         ctx, m = self.ctx, self.m
         src = ctx.source
         facts = LivenessFacts()
-        # who reads whom (outside its own update)
-        readers: dict[tuple, set] = {}
-        for t, ds in self.deps.items():
-            for d in ds:
-                if d != t:
-                    readers.setdefault(d, set()).add(t)
+        readers = _Readers(self.deps)  # who reads whom: only asked for L006 messages
 
-        all_syms: set = set()
-        for s in m.sym.values():
-            all_syms |= s
+        # every symbol named anywhere (the model shares one frozenset between the names
+        # resolving to the same symbol: union each distinct one once)
+        all_syms: set = set().union(*{id(s): s for s in m.sym.values()}.values())
         all_syms |= self.read_any | self.written
 
         # properties
@@ -1147,8 +1485,10 @@ class _Liveness:
         dead_ids = set()
         dead = []
         for stmt, targets in self.write_stmts:
-            if targets and not any(t in live for t in targets):
+            if targets and live.isdisjoint(targets):
                 dead_ids.add(id(stmt))
+        if not dead_ids:
+            return dead  # a compound statement is dead only when what it holds is
         # compound statements all of whose contents are dead are dead too
         def visit(s) -> bool:
             if id(s) in dead_ids:

@@ -41,15 +41,30 @@ from dataclasses import dataclass, field
 from .. import ir
 from ..diagnostics import INFO, WARNING, Rule
 from . import Context, Pass
-from .liveness import _EXPR_KIDS, SceneModel, expr_children, expr_walk, no_gc, scene_model
-
-EXPENSIVE = frozenset(
-    "sqrt cbrt exp expm1 log log1p log2 log10 pow hypot sin cos tan asin acos atan atan2 "
-    "sinh cosh tanh norm normalize".split()
+from .liveness import (
+    _BIG_COST,
+    _DIFF_F,
+    _EXPENSIVE_COST,
+    _EXPR_KIDS,
+    _HOIST_MIN_COST,
+    _IMPURE_F,
+    _INTEREST_F,
+    _OP_IMPURE,
+    _READS_F,
+    EXPENSIVE_FUNCS,
+    SceneModel,
+    _small_int,
+    expr_children,
+    expr_walk,
+    no_gc,
+    scene_model,
+    subtree_reads,
 )
-IMPURE = frozenset(("random", "gauss", "removed"))
-HOIST_MIN_COST = 2
-_EXPENSIVE_COST, _BIG_COST = 8, 20
+
+# defined next to the scene model, whose one walk over the expressions summarises them
+EXPENSIVE = EXPENSIVE_FUNCS
+IMPURE = _OP_IMPURE
+HOIST_MIN_COST = _HOIST_MIN_COST
 DIFF_SYMBOL = {"lap": "∇²", "grad": "∇", "div": "∇·", "partial": "∂"}
 STAGES = {"rk4": 4, "euler": 1, "leapfrog": 1, "verlet": 1}
 
@@ -275,6 +290,24 @@ class _Info:
         self.diff = diff  # contains a differential operator
 
 
+class _LazyInfo:
+    """An _Info whose structural key and reads are computed when first asked for."""
+
+    __slots__ = ("_ops", "_node", "dep", "pure", "cost", "literal", "diff")
+
+    def __init__(self, ops, node, dep, pure, cost, literal, diff):
+        self._ops, self._node = ops, node
+        self.dep, self.pure, self.cost, self.literal, self.diff = dep, pure, cost, literal, diff
+
+    @property
+    def key(self):
+        return self._ops._key(self._node)
+
+    @property
+    def reads(self):
+        return subtree_reads(self._node, self._ops.m)
+
+
 class _Entry:
     __slots__ = ("node", "versions", "group", "derived")
 
@@ -313,6 +346,8 @@ class _Operators:
         self.m = model
         self.facts = OperatorFacts()
         self.intern: dict[tuple, int] = {}
+        self.keys: dict[int, int] = {}  # id(node) -> its structural key (see _key)
+        self.bound: dict[frozenset, tuple] = {}  # a name's symbols -> the bindings in them
         self.frames: list[ir.Node] = []
         self.if_depths: list[int] = []
         self.ver: dict[tuple, int] = {}
@@ -562,6 +597,105 @@ class _Operators:
     def _expr(self, e) -> None:
         if e is None:
             return
+        m = self.m
+        summary = m.expr_info.get(id(e))
+        if summary is None:  # not summarised when the model was built
+            self._expr_walk(e)
+            return
+        if not summary[2] & _INTEREST_F:
+            return  # nothing to merge nor to hoist in it
+        op_info = m.op_info
+        d = len(self.frames)
+        # pre-order over the parts of interest: node, whether its parent is hoisted,
+        # enclosing reductions (the same visit as _expr_walk, less the parts that hold
+        # neither a tracked application nor a possible invariant)
+        stack = [(e, False, ())]
+        candidates = (ir.Call, ir.BinOp, ir.Diff)
+        while stack:
+            n, parent_hoisted, reds = stack.pop()
+            cost, dep, f = op_info[id(n)]
+            if cost == 0 and not f & _DIFF_F:
+                continue  # a literal: nothing to hoist or merge in it
+            level = None
+            if (cost >= HOIST_MIN_COST and not f & (_IMPURE_F | _DIFF_F) and d + len(reds)
+                    and (f & _READS_F or type(n) is ir.Reduction)):
+                # the outermost enclosing loop it does not depend on, if the innermost
+                k = dep + 1
+                if k < d:
+                    reads = subtree_reads(n, m)
+                    fw = m.frame_writes
+                    while k < d and reads & fw.get(id(self.frames[k]), frozenset()):
+                        k += 1
+                if k <= d + len(reds) - 1:
+                    level = k
+                    if not parent_hoisted:
+                        self._hoist(n, cost, level, d, reds)
+            if isinstance(n, candidates) and self._candidate(n, self._lazy_info(n, cost, dep, f)):
+                continue  # a repeat: its parts are part of the repeat
+            inner_reds = reds + (n,) if type(n) is ir.Reduction else reds
+            hoisted = level is not None
+            for c in reversed(expr_children(n)):
+                if id(c) in op_info:
+                    stack.append((c, hoisted, inner_reds))
+
+    def _lazy_info(self, n, cost: int, dep: int, f: int) -> "_Info":
+        """The full _Info of a summarised node (structural key and reads on demand)."""
+        pure = not f & _IMPURE_F
+        diff = bool(f & _DIFF_F)
+        literal = pure and not diff and not f & _READS_F and type(n) is not ir.Reduction
+        return _LazyInfo(self, n, dep, pure, cost, literal, diff)
+
+    def _key(self, n) -> int:
+        """The structural key of a summarised node: the key _info gives it."""
+        k = self.keys.get(id(n))
+        if k is None:
+            k = self.keys[id(n)] = self._k(n)
+        return k
+
+    def _k(self, n) -> int:
+        t = type(n)
+        syms = self.m.sym.get(id(n))
+        if syms is not None and (t is ir.Attr or t is ir.Name):
+            # which binding a name stands for is part of its identity (see _info)
+            bound = self.bound.get(syms)
+            if bound is None:
+                bound = self.bound[syms] = tuple(
+                    x[1] for x in syms if x[0] == "pvar" or x[0] == "local")
+            if t is ir.Attr:
+                tag = ("a", n.attr, n.value.id, bound)
+            else:
+                tag = ("n", n.id, bound)
+        elif t is ir.BinOp:
+            tag = ("b", n.op, self._k(n.left), self._k(n.right))
+        elif t is ir.Num:
+            tag = ("N", n.value, (n.unit.terms, n.unit.scale) if n.unit else None)
+        elif t is ir.Name:
+            tag = ("n", n.id)
+        elif t is ir.Call:
+            tag = ("c", n.func, *[self._k(c) for c in n.args])
+        elif t is ir.Unary:
+            tag = ("u", n.op, self._k(n.operand))
+        elif t is ir.Attr:
+            tag = ("a", n.attr, self._k(n.value))
+        else:
+            kids = [self._k(c) for c in expr_children(n)]
+            if t is ir.Diff:
+                tag = ("d", n.op, n.axis, *kids)
+            elif t is ir.Reduction:
+                tag = ("r", n.op, n.var, n.set, *kids)
+            elif t is ir.IfExp:
+                tag = ("i", *kids)
+            else:
+                tag = ("?", id(n))
+        intern = self.intern
+        return intern.setdefault(tag, len(intern))
+
+    def _expr_walk(self, e) -> None:
+        # An expression the scene model could not summarise (a hand-built tree deeper
+        # than recursion allows, or one with removed(...)): the same visit, with the
+        # information of every node computed here (_info) instead of in the model's walk.
+        if e is None:
+            return
         info = self._info(e)
         d = len(self.frames)
         # pre-order: node, whether its parent is hoisted, enclosing reductions
@@ -575,7 +709,7 @@ class _Operators:
             # a part cheaper than the threshold has no part above it either
             level = self._hoist_level(ni, d, len(reds)) if ni.cost >= HOIST_MIN_COST else None
             if level is not None and not parent_hoisted:
-                self._hoist(n, ni, level, d, reds)
+                self._hoist(n, ni.cost, level, d, reds)
             if isinstance(n, candidates) and self._candidate(n, ni):
                 continue  # a repeat: its parts are part of the repeat
             inner_reds = reds + (n,) if isinstance(n, ir.Reduction) else reds
@@ -595,17 +729,18 @@ class _Operators:
             k += 1
         return k if k <= d + r - 1 else None
 
-    def _hoist(self, n, ni: _Info, level: int, d: int, reds) -> None:
-        frames = list(self.frames) + list(reds)
-        out_of, inner = frames[level], frames[-1]
+    def _hoist(self, n, cost: int, level: int, d: int, reds) -> None:
+        frames = self.frames
+        out_of = frames[level] if level < d else reds[level - d]
+        inner = reds[-1] if reds else frames[-1]
         conditional = any(depth > level for depth in self.if_depths)
-        h = Hoist(n, out_of, inner, ni.cost, conditional)
+        h = Hoist(n, out_of, inner, cost, conditional)
         n.ann["hoist"] = h
         self.facts.hoisted.append(h)
         if self.region != "timeloop":
             return  # init runs once: hoisting there is recorded, not worth a finding
         self.ctx.report(LoopInvariant(n.span, expr=expr_text(self.lines, n),
-                                      loop=loop_text(out_of), data={"cost": ni.cost}))
+                                      loop=loop_text(out_of), data={"cost": cost}))
 
     # ---- operator applications and expensive calls
     def _candidate(self, n, ni: _Info) -> bool:
@@ -733,13 +868,6 @@ class _Operators:
                 self.call_count[func] = k
                 self.used_names.add(name)
                 return name
-
-
-def _small_int(e) -> bool:
-    # x^n with a small integer n is a few multiplications, not a pow()
-    if isinstance(e, ir.Unary) and e.op == "-":
-        e = e.operand
-    return isinstance(e, ir.Num) and float(e.value).is_integer() and abs(e.value) <= 8
 
 
 def _shallow(x: ir.Node) -> tuple:

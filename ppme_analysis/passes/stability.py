@@ -442,6 +442,10 @@ def _statements(stmts):
             yield from _statements(st.orelse)
 
 
+# statements that hold no other statement (the walks for loops need not visit them)
+_SIMPLE = frozenset((ir.Let, ir.Assign, ir.Equation, ir.Print, ir.Output))
+
+
 def _sub_statements(n: ir.Node):
     """The statements directly inside ``n``, in source order (the children of ``n`` that
     are statements, without building the others)."""
@@ -467,7 +471,7 @@ def _neighbour_loops(program: ir.Program) -> list[_Loop]:
                     stack.append((c, outer))
                 elif isinstance(c, ir.Foreach):
                     stack.append((c, c))
-                elif isinstance(c, (ir.Stmt, ir.Decl)):
+                elif type(c) not in _SIMPLE and isinstance(c, (ir.Stmt, ir.Decl)):
                     stack.append((c, outer))
     return out
 
@@ -482,7 +486,8 @@ def _integrators(program: ir.Program) -> list[ir.Integrate]:
             n = stack.pop()
             if isinstance(n, ir.Integrate):
                 out.append(n)
-            stack.extend(reversed([c for c in _sub_statements(n) if isinstance(c, ir.Stmt)]))
+            stack.extend(reversed([c for c in _sub_statements(n)
+                                   if type(c) not in _SIMPLE and isinstance(c, ir.Stmt)]))
     return out
 
 
