@@ -130,6 +130,76 @@ def test_stability_limit_holds_in_practice(factor, diverges):
         assert np.isfinite(V).all() and np.abs(V).max() < 1.0
 
 
+ADV_SRC = """
+module adv "advection-diffusion on a periodic grid"
+param D: [m^2/s] = 2e-3
+param ax: [m/s] = 0.05
+param ay: [m/s] = -0.03
+param kz: [1/s] = 0.2
+param dt: [s] = 0.05
+domain box = [0, 1] x [0, 0.75] [m] periodic
+particles c on grid(12, 9) in box:
+    U: scalar [1] = 0
+    W: scalar [1/s] = 0
+    Z: scalar [1] = 0
+init:
+    foreach p in c:
+        p.U = sin(6.283185307179586 p.pos.x / 1 [m]) cos(8.377580409572781 p.pos.y / 1 [m])
+        p.W = (0.1 + 0.05 p.pos.y / 1 [m]) 1 [1/s]
+timeloop step dt for 30:
+    rk4 c:
+        ∂U/∂t = D ∇²U - ax ∂U/∂x - ay ∂U/∂y + W (1 - U) + 0.01 [1/s] sin(pos.x / 1 [m])
+    euler c:
+        ∂Z/∂t = -kz Z + (∇U).x 1 [m/s] + D ∇²U
+    every 10 steps:
+        output "m":
+            mz = mean(p.Z for p in c)
+"""
+
+
+def test_grid_rk4_and_euler_with_gradients_match_numpy():
+    """The one-pass grid sweeps (rk4, then euler reading the new U) with ∂/∂x, ∂/∂y, ∇, ∇²,
+    a property that is read but not integrated (W) and pos, on a non-square periodic grid,
+    against central differences with np.roll."""
+    _, mod = build(ADV_SRC, "adv_small")
+    sim = mod.Simulation()
+    assert "k_rk4_sweep_c" in mod.__dict__ and "k_euler_sweep_c" in mod.__dict__
+    sim.run(30)
+    c = sim.scene.sets["c"]
+    nx, ny, D, ax, ay, kz, dt = 12, 9, 2e-3, 0.05, -0.03, 0.2, 0.05
+    hx, hy = 1 / nx, 0.75 / ny
+    X, Y = np.meshgrid((np.arange(nx) + 0.5) * hx, (np.arange(ny) + 0.5) * hy, indexing="ij")
+    U = np.sin(6.283185307179586 * X) * np.cos(8.377580409572781 * Y)
+    W = 0.1 + 0.05 * Y
+    Z = np.zeros_like(U)
+
+    def dx(A):
+        return (np.roll(A, -1, 0) - np.roll(A, 1, 0)) / (2 * hx)
+
+    def dy(A):
+        return (np.roll(A, -1, 1) - np.roll(A, 1, 1)) / (2 * hy)
+
+    def lap(A):
+        return ((np.roll(A, 1, 0) - 2 * A + np.roll(A, -1, 0)) / hx**2
+                + (np.roll(A, 1, 1) - 2 * A + np.roll(A, -1, 1)) / hy**2)
+
+    def f(A):
+        return D * lap(A) - ax * dx(A) - ay * dy(A) + W * (1 - A) + 0.01 * np.sin(X)
+
+    for _ in range(30):
+        k1 = f(U)
+        k2 = f(U + dt / 2 * k1)
+        k3 = f(U + dt / 2 * k2)
+        k4 = f(U + dt * k3)
+        U = U + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        Z = Z + dt * (-kz * Z + dx(U) + D * lap(U))
+    assert np.abs(c.local("U").reshape(nx, ny) - U).max() <= 1e-12
+    assert np.abs(c.local("Z").reshape(nx, ny) - Z).max() <= 1e-12
+    assert np.abs(Z).max() > 0.1  # the gradient really drove Z
+    step, _, row = sim.rows["m"][-1]
+    assert step == 30 and row["mz"] == pytest.approx(Z.mean(), abs=1e-13)
+
+
 # --------------------------------------------------------------------------- Lennard-Jones
 
 LJ = """

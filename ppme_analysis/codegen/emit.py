@@ -19,6 +19,7 @@ evaluated once, outside the loop).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 from dataclasses import dataclass, field
 
@@ -157,6 +158,9 @@ class ExprEmitter:
         self.cached: dict[tuple[str, str, str], V] = {}
         # inside a half-list loop: id(Assign) -> (parity, neighbour binding, owned count)
         self.half_reaction: dict[int, tuple] = {}
+        self.pair_buffers: set[str] = set()  # neighbour loops' scratch rows in this kernel
+        self.pair_mode: str | None = None  # how neighbour loops are written (neighbour_loop)
+        self.where_called: str | None = None  # the driver method calling this kernel
         # kernels name their locals on their own, so equal loops give equal kernels
         self.namer = Namer() if args is not None else gen.namer
         if args is not None:
@@ -474,6 +478,17 @@ class ExprEmitter:
         raise CodegenError(t, "cannot assign to this expression")
 
     def _s_Assign(self, s: ir.Assign) -> None:
+        prop = self.gen.observation_only().get(id(s)) if self.in_kernel else None
+        if prop is not None:
+            flag = self.args.add(f"obs_{ascii_name(prop)}",
+                                 self.gen.observe_flag(prop, self.where_called))
+            self.lines.add(f"if {flag}:  # read by `every` blocks only: on their steps")
+            with self.lines.indent():
+                self._assign(s)
+            return
+        self._assign(s)
+
+    def _assign(self, s: ir.Assign) -> None:
         target = self._target(s.target)
         if target is None:
             self.lines.add("pass  # property never read: not allocated")
@@ -491,8 +506,15 @@ class ExprEmitter:
             parity, qb, n_owned = half
             qv = self.prop(qb, s.target.attr, s)
             sign = "" if parity > 0 else "-"
-            self.lines.add(f"if {qb.index} < {n_owned}:")
-            with self.lines.indent():
+            if s.target.attr in self.gen.ghosted(qb.set):
+                # a ghost copy that neighbours read must keep its owner's value
+                self.lines.add(f"if {qb.index} < {n_owned}:")
+                with self.lines.indent():
+                    for qc, c in zip(qv.comps, v.comps):
+                        self.lines.add(f"{qc} {op} {sign}{c}")
+            else:
+                # a ghost slot of a property nobody reads across neighbours is scratch
+                # (ppme_runtime/neighbours.py): no branch per pair
                 for qc, c in zip(qv.comps, v.comps):
                     self.lines.add(f"{qc} {op} {sign}{c}")
 
@@ -570,6 +592,7 @@ class ModuleGen:
         self.state_props: dict[str, list[str]] = {}
         self.prime_lines = Lines(2)
         self.inline_stencil = False
+        self.sweeps: list[tuple[str, tuple[str, ...]]] = []  # grid sweeps: (set, properties)
         self._analyse_symmetry()
         self.hoist_values: list[tuple[ir.Expr, str, V]] = []
 
@@ -704,7 +727,33 @@ class ModuleGen:
         if s.set not in self.sets:
             raise CodegenError(s, f"unknown particle set {s.set!r}")
         self.prepare_hoists(s.body, driver)
+        if not self._has_neighbour_loop(s.body):
+            call, em = self._particle_kernel(driver, s, what, None)
+            if em.derived:
+                driver.lines.add("self._sync()")
+                self._compute_derived_for_loop(driver, s)
+            driver.lines.add(call)
+            return
+        # two kernels, the neighbour loops written two ways (see neighbour_loop); the run
+        # picks by the list's rows at run time and numba compiles only the one it calls
+        gather, _ = self._particle_kernel(driver, s, what, "gather")
+        branch, em = self._particle_kernel(driver, s, what, "branch")
+        driver.lines.add("self._sync()")
+        self._compute_derived_for_loop(driver, s)
+        nl = self._nlist_of(next(n for n in self._walk(s.body)
+                                 if isinstance(n, ir.Foreach) and n.neighbours_of), s.set)
+        driver.lines.add(f"if self.scene.lists[{nl.name!r}].long_rows:")
+        driver.lines.add(f"    {gather}")
+        driver.lines.add("else:")
+        driver.lines.add(f"    {branch}")
+
+    def _particle_kernel(self, driver: ExprEmitter, s: ir.Foreach, what: str,
+                         pair_mode: str | None) -> tuple[str, ExprEmitter]:
+        """The kernel of a particle loop and its call; ``pair_mode`` says how its neighbour
+        loops are written ("gather" or "branch", see ``neighbour_loop``)."""
         k, em = self.new_kernel(f"{what}_{s.set}", f"line {s.span.line}: foreach {s.var} in {s.set}")
+        em.pair_mode = pair_mode
+        em.where_called = getattr(driver, "where", None)
         em.outer = self._visible(driver)
         em.reserve_outer()
         n = k.args.add(f"n_{ascii_name(s.set)}", f"S[{s.set!r}].n_local")
@@ -739,10 +788,83 @@ class ModuleGen:
                     k.body.add(st)
             else:
                 em.stmts(body)
-        if self._has_neighbour_loop(s.body) or em.derived:
-            driver.lines.add("self._sync()")
-            self._compute_derived_for_loop(driver, s)
-        driver.lines.add(k.call())
+        return k.call(), em
+
+    def observation_only(self) -> dict[int, str]:
+        """The assignments of the timeloop to properties that only ``every`` blocks read
+        (the per-particle potential energy): {id(Assign): property}. A kernel computes them
+        only on the steps whose observe() runs such a block, as LAMMPS computes energies
+        only on thermo steps (eflag); the other steps' values would never be seen. A
+        property qualifies when, outside ``every`` blocks, it is only assigned, to the loop
+        particle of a top-level ``foreach``, from values without random draws, never read
+        (a neighbour's value, a right side, a ``print``, a condition), never integrated."""
+        if getattr(self, "_observation_only", None) is not None:
+            return self._observation_only
+        assigns: dict[int, str] = {}
+        spoiled: set[str] = set()
+        readers: dict[str, list] = {}
+
+        def reads(e, out):
+            for n in e.walk():
+                if isinstance(n, ir.Attr):
+                    out.add(n.attr)
+                elif isinstance(n, ir.Name):
+                    out.add(n.id)
+
+        def visit(stmts, loop_var):
+            for st in stmts:
+                if isinstance(st, ir.Every):
+                    names: set[str] = set()
+                    for n in st.walk():
+                        if isinstance(n, ir.Print):
+                            names.update(n.props)
+                        elif isinstance(n, ir.Expr):
+                            reads(n, names)
+                    for nm in names:
+                        readers.setdefault(nm, []).append(st)
+                    continue
+                if isinstance(st, ir.Assign) and isinstance(st.target, ir.Attr):
+                    t = st.target
+                    rnd = any(isinstance(n, ir.Call) and n.func in ("random", "gauss")
+                              for n in st.value.walk())
+                    if isinstance(t.value, ir.Name) and t.value.id == loop_var and not rnd:
+                        assigns[id(st)] = t.attr
+                    else:
+                        spoiled.add(t.attr)
+                    used: set[str] = set()
+                    reads(st.value, used)
+                    spoiled.update(used)
+                    continue
+                if isinstance(st, ir.Equation):
+                    spoiled.add(st.target)
+                if isinstance(st, ir.Print):
+                    spoiled.update(st.props)
+                if isinstance(st, ir.Foreach):
+                    inner = st.var if (st.set and loop_var is None) else loop_var
+                    visit(st.body, inner)
+                    continue
+                for field_name in ("cond", "rhs", "value", "interval", "dt"):
+                    e = getattr(st, field_name, None)
+                    if isinstance(e, ir.Expr):
+                        used = set()
+                        reads(e, used)
+                        spoiled.update(used)
+                for field_name in ("body", "orelse"):
+                    visit(getattr(st, field_name, ()) or (), loop_var)
+
+        for tl in self.program.of(ir.Timeloop):
+            visit(tl.body, None)
+        self._observation_only = {k: p for k, p in assigns.items()
+                                  if p not in spoiled and p in readers}
+        self.observed_by = readers
+        return self._observation_only
+
+    def observe_flag(self, prop: str, where: str | None) -> str:
+        """Driver code: whether the observe() after this kernel runs an ``every`` block that
+        reads ``prop`` (prime() runs before step 0's observe, a step before the next)."""
+        step = "self.step" if where == "prime" else "(self.step + 1)"
+        tests = [f"{step} % {_every_interval(self, e)} == 0" for e in self.observed_by[prop]]
+        return "(" + " or ".join(dict.fromkeys(tests)) + ")"
 
     def _half_split(self, s: ir.Foreach) -> int:
         """Where a particle loop with a half-list neighbour loop splits (0: it does not)."""
@@ -790,43 +912,194 @@ class ModuleGen:
             half = t == outer.set and self.is_half(s, nl)
             em.lines.add(f"# neighbours of {s.neighbours_of} in {t}" +
                          (" (half list: each pair once, Newton's third law)" if half else ""))
-            em.lines.add(f"for k_{key} in range({start}[i], {start}[i + 1]):")
+            if em.pair_mode != "gather":
+                self._pair_loop_branch(em, s, outer, t, key, start, index, cut2, contacts)
+                continue
+            # "gather": two passes, the entries within the cut-off gathered first
+            # (branch-free), then the body on them alone. Within or not is a coin flip for
+            # an entry in the skin: as a branch around the body it mispredicts about one in
+            # three, a third of the LJ kernel's time. On short rows (grains: ~3 entries)
+            # the second loop costs more than it saves: "branch" (NeighbourList.long_rows)
+            sel = f"_sel_{key}"
+            nsel = f"_nsel_{key}"
+            em.namer.used.update({sel, nsel, f"_q_{key}", f"_r2_{key}", f"_in_{key}"})
+            if sel not in em.pair_buffers:
+                # one scratch row per kernel call, sized to the block's longest row
+                max_row = em.args.add(f"nb_maxrow_{key}", f"{blk}.max_row")
+                dtype = "np.int64" if contacts else "np.int32"  # entries, or target slots
+                em.lines.lines.insert(0, f"    {sel} = np.empty({max_row}, {dtype})")
+                em.pair_buffers.add(sel)
+            pi = em.array(outer.set, "pos")
+            pj = em.array(t, "pos")
+            em.lines.add(f"{nsel} = 0")
+            for a in range(self.dim):
+                em.namer.used.add(f"_x{a}_{key}")
+                em.lines.add(f"_x{a}_{key} = {pi}[i, {a}]")
+            first = f"{start}[i]"
+            if not contacts:
+                # a row's leading entries were within cutoff - skin at the build: within the
+                # cut-off until the next rebuild, taken without a test (Block.inner)
+                inner = em.args.add(f"nb_inner_{key}", f"{blk}.inner")
+                em.lines.add(f"for k_{key} in range({start}[i], {inner}[i]):")
+                with em.lines.indent():
+                    em.lines.add(f"{sel}[{nsel}] = {index}[k_{key}]")
+                    em.lines.add(f"{nsel} += 1")
+                first = f"{inner}[i]"
+            em.lines.add(f"for k_{key} in range({first}, {start}[i + 1]):")
             with em.lines.indent():
                 em.lines.add(f"j = {index}[k_{key}]")
-                pi = em.array(outer.set, "pos")
-                pj = em.array(t, "pos")
-                d2 = " + ".join(f"({pi}[i, {a}] - {pj}[j, {a}]) ** 2" for a in range(self.dim))
-                em.lines.add(f"if {d2} >= {cut2}:")
-                with em.lines.indent():
-                    for c in contacts:
-                        arr = em.args.add(f"C_{ascii_name(c.name)}_{key}",
-                                          f"self.scene.contacts[{c.name!r}].values[({outer.set!r}, {t!r})]")
-                        touch = em.args.add(f"T_{ascii_name(c.name)}_{key}",
-                                            f"self.scene.contacts[{c.name!r}].touch[({outer.set!r}, {t!r})]")
-                        init = em.args.add(f"I_{ascii_name(c.name)}",
-                                           f"self.scene.contacts[{c.name!r}].init")
-                        em.lines.add(f"{touch}[k_{key}] = 0  # the contact ends")
+                for a in range(self.dim):
+                    em.lines.add(f"_r2_{key} {'+' if a else ''}= (_x{a}_{key} - {pj}[j, {a}]) ** 2")
+                em.lines.add(f"_in_{key} = _r2_{key} < {cut2}")
+                for c in contacts:
+                    arr = em.args.add(f"C_{ascii_name(c.name)}_{key}",
+                                      f"self.scene.contacts[{c.name!r}].values[({outer.set!r}, {t!r})]")
+                    touch = em.args.add(f"T_{ascii_name(c.name)}_{key}",
+                                        f"self.scene.contacts[{c.name!r}].touch[({outer.set!r}, {t!r})]")
+                    init = em.args.add(f"I_{ascii_name(c.name)}",
+                                       f"self.scene.contacts[{c.name!r}].init")
+                    # a contact ends beyond the cut-off: back to init (an entry that is not
+                    # touching already holds init, so only an ending contact is written)
+                    em.lines.add(f"if {touch}[k_{key}] and not _in_{key}:")
+                    with em.lines.indent():
                         for a in range(self.contact_components[c.name]):
                             em.lines.add(f"{arr}[k_{key}, {a}] = {init}[{a}]")
-                    em.lines.add("continue")
+                    em.lines.add(f"{touch}[k_{key}] = _in_{key}")
+                # the entry (for its contact state) or straight the target slot
+                em.lines.add(f"{sel}[{nsel}] = {f'k_{key}' if contacts else 'j'}")
+                em.lines.add(f"{nsel} += np.int64(_in_{key})")
+            em.lines.add(f"for _q_{key} in range({nsel}):")
+            with em.lines.indent():
+                if contacts:
+                    em.lines.add(f"k_{key} = {sel}[_q_{key}]")
+                    em.lines.add(f"j = {index}[k_{key}]")
+                else:
+                    em.lines.add(f"j = {sel}[_q_{key}]")
                 saved_contacts = dict(em.contacts)
                 for c in contacts:
                     arr = f"C_{ascii_name(c.name)}_{key}"
-                    em.lines.add(f"T_{ascii_name(c.name)}_{key}[k_{key}] = 1")
                     em.contacts[c.name] = (arr, f"k_{key}")
-                em.particles[s.var] = Binding(t, "j")
-                em.scopes.append({})
-                saved_half = em.half_reaction
-                if t == outer.set and self.is_half(s, nl):
-                    sym = self.loop_symmetry[id(s)]
-                    n_owned = em.args.add(f"n_{ascii_name(t)}", f"S[{t!r}].n_local")
-                    em.half_reaction = {k: (par, em.particles[s.var], n_owned)
-                                        for k, par in sym.accumulations.items()}
-                em.stmts(s.body)
-                em.half_reaction = saved_half
-                em.scopes.pop()
-                del em.particles[s.var]
+                self._pair_body(em, s, outer, t, nl)
                 em.contacts = saved_contacts
+
+    def _pair_body(self, em: ExprEmitter, s: ir.Foreach, outer: Binding, t: str,
+                   nl: ir.Neighbours) -> None:
+        """The neighbour loop's statements for the pair (i, j), j a slot of set t."""
+        em.particles[s.var] = Binding(t, "j")
+        em.scopes.append({})
+        saved_half = em.half_reaction
+        if t == outer.set and self.is_half(s, nl):
+            sym = self.loop_symmetry[id(s)]
+            n_owned = em.args.add(f"n_{ascii_name(t)}", f"S[{t!r}].n_local")
+            em.half_reaction = {k: (par, em.particles[s.var], n_owned)
+                                for k, par in sym.accumulations.items()}
+        em.stmts(s.body)
+        em.half_reaction = saved_half
+        em.scopes.pop()
+        del em.particles[s.var]
+
+    def _fusable_update(self, s: ir.Integrate, eqs) -> bool:
+        """Whether the equations can share one pass over the particles (each particle's
+        update sees its own earlier equations' results, as the pass-per-equation order
+        does): right sides without operators, reductions or random draws (those see the
+        whole set, or draw in another order), and the walls, which act after the drift on
+        the whole set, applied after the last equation only."""
+        if self._derived_nodes(eqs):
+            return False
+        for eq in eqs:
+            for n in eq.rhs.walk():
+                if isinstance(n, (ir.Reduction, ir.Diff)) or (
+                        isinstance(n, ir.Call) and n.func in ("random", "gauss")):
+                    return False
+        walls = any(b == "wall" for b in self._boundaries())
+        return not (walls and any(eq.target == "pos" for eq in eqs[:-1]))
+
+    def _fused_update(self, driver: ExprEmitter, s: ir.Integrate, items, tag: str,
+                      sweep: bool = False) -> None:
+        """One kernel for ``y += factor·dt·rhs`` of several equations, in order, per
+        particle; ``items`` are (equation, factor, buffer): with a buffer "read" the rhs is
+        the one stored there (verlet's first half-kick), "store" stores it there too. The
+        same operations as a right-side kernel and ``drv.axpy`` per equation, so the same
+        values to the bit, in one pass instead of two per equation. ``sweep``: the kernel
+        updates the block's whole state and counts the non-finite values it stored, so
+        that check() can skip its own pass (``self.sweeps``, _check_method)."""
+        k, em = self.new_kernel(f"{tag}_{s.set}", f"line {items[0][0].span.line}: {s.method} "
+                                                  f"{s.set}, the equations in one pass")
+        em.outer = self._visible(driver)
+        em.reserve_outer()
+        n = k.args.add(f"n_{ascii_name(s.set)}", f"S[{s.set!r}].n_local")
+        em.bare = Binding(s.set, "i")
+        stored: list[str] = []
+        if sweep:
+            k.body.add("_nonfinite = 0")
+            k.returns = "_nonfinite"
+        k.body.add(f"for i in range({n}):")
+        with k.body.indent():
+            for eq, factor, buf in items:
+                self.comment(k.body, eq)
+                vector = self.is_vector_prop(s.set, eq.target)
+                dt = k.args.add(f"dt_{ascii_name(eq.target)}", f"{factor} * P_dt_step")
+                target = em.prop(em.bare, eq.target, eq)
+                if buf is not None and buf[1] == "read":
+                    arr = k.args.add(buf[0], f"self.buf[{buf[0]!r}]")
+                    v = V([f"{arr}[i, {a}]" for a in range(self.dim)], True) if vector \
+                        else V([f"{arr}[i]"])
+                else:
+                    v = em.expr(eq.rhs)
+                    v = em.vec_of(v) if vector else v
+                    if buf is not None:  # "store": the next step's first half-kick reads it
+                        self.buffers[buf[0]] = (s.set, self.dim if vector else 1)
+                        arr = k.args.add(buf[0], f"self.buf[{buf[0]!r}]")
+                        v = em.tmp(v, "rhs")
+                        for a, c in enumerate(v.comps):
+                            k.body.add(f"{arr}[{f'i, {a}' if vector else 'i'}] = {c}")
+                for tc, c in zip(target.comps, v.comps):
+                    k.body.add(f"{tc} += {dt} * {c}")
+                stored.extend(target.comps)
+            if sweep:
+                ok = " and ".join(f"math.isfinite({c})" for c in stored)
+                k.body.add(f"if not ({ok}):")
+                k.body.add("    _nonfinite += 1")
+        if not sweep:
+            driver.lines.add(k.call())
+            return
+        self.sweeps.append((s.set, tuple(eq.target for eq, _, _ in items)))
+        D = driver.lines
+        D.add(f"_nonfinite = {k.call()}")
+        D.add("_swept = self.flags.get('swept_finite', (-1, 0))")
+        D.add("self.flags['swept_finite'] = (self.step, (_swept[1] if _swept[0] == self.step else 0) "
+              "+ (_nonfinite == 0))")
+
+    def _pair_loop_branch(self, em: ExprEmitter, s: ir.Foreach, outer: Binding, t: str,
+                          key: str, start: str, index: str, cut2: str, contacts) -> None:
+        """One pass over the entries, the body behind a cut-off branch ("branch" mode)."""
+        nl = self._nlist_of(s, outer.set)
+        em.lines.add(f"for k_{key} in range({start}[i], {start}[i + 1]):")
+        with em.lines.indent():
+            em.lines.add(f"j = {index}[k_{key}]")
+            pi = em.array(outer.set, "pos")
+            pj = em.array(t, "pos")
+            d2 = " + ".join(f"({pi}[i, {a}] - {pj}[j, {a}]) ** 2" for a in range(self.dim))
+            em.lines.add(f"if {d2} >= {cut2}:")
+            with em.lines.indent():
+                for c in contacts:
+                    arr = em.args.add(f"C_{ascii_name(c.name)}_{key}",
+                                      f"self.scene.contacts[{c.name!r}].values[({outer.set!r}, {t!r})]")
+                    touch = em.args.add(f"T_{ascii_name(c.name)}_{key}",
+                                        f"self.scene.contacts[{c.name!r}].touch[({outer.set!r}, {t!r})]")
+                    init = em.args.add(f"I_{ascii_name(c.name)}",
+                                       f"self.scene.contacts[{c.name!r}].init")
+                    em.lines.add(f"{touch}[k_{key}] = 0  # the contact ends")
+                    for a in range(self.contact_components[c.name]):
+                        em.lines.add(f"{arr}[k_{key}, {a}] = {init}[{a}]")
+                em.lines.add("continue")
+            saved_contacts = dict(em.contacts)
+            for c in contacts:
+                arr = f"C_{ascii_name(c.name)}_{key}"
+                em.lines.add(f"T_{ascii_name(c.name)}_{key}[k_{key}] = 1")
+                em.contacts[c.name] = (arr, f"k_{key}")
+            self._pair_body(em, s, outer, t, nl)
+            em.contacts = saved_contacts
 
     def _nlist_of(self, s: ir.Foreach, set_name: str) -> ir.Neighbours:
         if s.nlist:
@@ -945,10 +1218,18 @@ class ModuleGen:
                 st.append(eq.target)
         m = s.method
         if m == "euler":
+            sweep = self._grid_sweep_ok(s, stmts, eqs)
+            if sweep:  # one pass over the rows; the kernels below under MPI
+                self._grid_sweep(driver, s, eqs, "euler")
+                driver.lines.add("else:")
+            with driver.lines.indent() if sweep else contextlib.nullcontext():
+                self._run_stmts(driver, stmts)
+                rhs = self._rhs_kernel(driver, s, eqs, "euler")
+                for eq in eqs:
+                    self._axpy(driver, s.set, eq.target, rhs[eq.target], "P_dt_step")
+        elif m == "leapfrog" and self._fusable_update(s, eqs):
             self._run_stmts(driver, stmts)
-            rhs = self._rhs_kernel(driver, s, eqs, "euler")
-            for eq in eqs:
-                self._axpy(driver, s.set, eq.target, rhs[eq.target], "P_dt_step")
+            self._fused_update(driver, s, [(eq, "1.0", None) for eq in eqs], "leapfrog", sweep=True)
         elif m == "leapfrog":
             self._run_stmts(driver, stmts)
             for eq in eqs:
@@ -1101,9 +1382,15 @@ class ModuleGen:
         b = tuple(self.domain.boundaries)
         return tuple((x or "open") for x in b) if b else ("open",) * self.dim
 
-    def _rk4(self, driver: ExprEmitter, s: ir.Integrate, stmts, eqs) -> None:
+    def _rk4(self, driver: ExprEmitter, s: ir.Integrate, stmts, eqs, sweep: bool = True) -> None:
         L = driver.lines
         targets = [eq.target for eq in eqs]
+        if sweep and self._grid_sweep_ok(s, stmts, eqs):
+            self._grid_sweep(driver, s, eqs, "rk4")
+            L.add("else:")  # under MPI (halo rows per stage) or on fewer than 4 rows
+            with L.indent():
+                self._rk4(driver, s, stmts, eqs, sweep=False)
+            return
         if not stmts and "pos" not in targets and all(
                 self._inline_stencil(d, s.set) for d in self._derived_nodes(eqs)):
             # one pass per stage: state buffers y0 -> Y1 -> Y2 -> Y1 -> y0 (the result)
@@ -1140,6 +1427,333 @@ class ModuleGen:
         if "pos" in targets:
             self._after_drift(driver, s.set)
 
+    # ---- grids: rk4 / euler as row kernels and one row-pipelined sweep per step
+    def _grid_sweep_ok(self, s: ir.Integrate, stmts, eqs) -> bool:
+        """A block that the row kernels can run: a periodic 2-d grid set, scalar equations
+        of its own properties, operators (∇², ∇, ∂/∂x) applied to its scalar properties."""
+        if stmts or s.set not in self.grid_sets or self.dim != 2:
+            return False
+        if not all(b == "periodic" for b in self._boundaries()):
+            return False
+        for eq in eqs:
+            if eq.target == "pos" or self.is_vector_prop(s.set, eq.target) \
+                    or eq.target not in self.allocated(s.set):
+                return False
+        for d in self._derived_nodes(eqs):
+            if d.op not in ("lap", "grad", "partial") or (d.op == "partial" and d.axis not in ("x", "y")):
+                return False
+            try:
+                prop = self._operand_prop(d)
+            except CodegenError:
+                return False
+            if prop not in self.props[s.set] or self.is_vector_prop(s.set, prop):
+                return False
+        return True
+
+    def _grid_row_kernel(self, driver: ExprEmitter, s: ir.Integrate, eqs, method: str):
+        """The right sides and the stage update on one grid row, from rows given by index:
+        columns 0 and ny-1 first (the periodic wrap), then a branch-free loop over the interior
+        columns that LLVM vectorises. rk4 modes: 0 stage 1 (acc = k, out = y0 + a k),
+        1 stages 2-3 (acc += 2 k, out = y0 + a k), 2 stage 4 (y0 += a (acc + k) in place);
+        euler: out = y0 + a k."""
+        k, _ = self.new_kernel(f"{method}_row_{s.set}", f"line {eqs[0].span.line}: {method} {s.set}, "
+                                                        "one grid row of one stage")
+        em = GridRowEmitter(self, k.body, k.args, s.set)
+        em.outer = self._visible(driver)
+        em.reserve_outer()
+        em.bare = Binding(s.set, "iy")
+        coef = {"ihx2": f"S[{s.set!r}].grid_spacing[0] ** -2", "ihy2": f"S[{s.set!r}].grid_spacing[1] ** -2",
+                "i2hx": f"0.5 / S[{s.set!r}].grid_spacing[0]", "i2hy": f"0.5 / S[{s.set!r}].grid_spacing[1]"}
+        used_coef: dict[str, str] = {}
+        ops: list[str] = []  # each operator application once per point and stage (placeholders L/R)
+        for d in self._derived_nodes(eqs):
+            p = ascii_name(self._operand_prop(d))
+            em.operands.setdefault(self._operand_prop(d), None)
+            m, c, pp = f"rm_{p}", f"rc_{p}", f"rp_{p}"
+            dx = f"({pp}[iy] - {m}[iy]) * i2hx"
+            dy = f"({c}[@R@] - {c}[@L@]) * i2hy"
+            if d.op == "lap":
+                used_coef.update(ihx2=coef["ihx2"], ihy2=coef["ihy2"])
+                local = em.namer.fresh(f"d_lap_{p}")
+                ops.append(f"{local} = ({m}[iy] - 2.0 * {c}[iy] + {pp}[iy]) * ihx2 + "
+                           f"({c}[@L@] - 2.0 * {c}[iy] + {c}[@R@]) * ihy2")
+                em.ops.append((d, V([local])))
+                continue
+            comps = []
+            for axis, text in (("x", dx), ("y", dy)):
+                if d.op == "partial" and d.axis != axis:
+                    continue
+                used_coef[f"i2h{axis}"] = coef[f"i2h{axis}"]
+                local = em.namer.fresh(f"d_{d.op}_{p}_{axis}")
+                ops.append(f"{local} = {text}")
+                comps.append(local)
+            em.ops.append((d, V(comps, d.op == "grad")))
+        for name in ("mode", "rk_a", "ny", "iy", "iyl", "iyr", "e", "bad"):
+            em.namer.used.add(name)
+        body = Lines(0)
+        em.lines = body
+        results = []
+        for eq in eqs:
+            self.comment(body, eq)
+            v = em.expr(eq.rhs)
+            r = em.namer.fresh(f"_k_{ascii_name(eq.target)}")
+            body.add(f"{r} = {v.s}")
+            results.append((ascii_name(eq.target), r))
+        # the arguments: mode, the arrays (WS: every row of the integrated properties, in the
+        # sweep's workspace; G_*: the other properties read), then one row index per use
+        # (operands: rows r-1, r, r+1; other reads: row r; each equation's y0, (rk4) acc and
+        # out rows). Few array arguments: each costs an atomic refcount per call.
+        state_ascii = {t for t, _ in results}
+        views = []
+        for prop in em.row_props():
+            p = ascii_name(prop)
+            views += [f"rm_{p}", f"rc_{p}", f"rp_{p}"] if prop in em.operands else [f"rc_{p}"]
+        for t, _ in results:
+            views += [f"y0_{t}"] + ([f"acc_{t}"] if method == "rk4" else []) + [f"out_{t}"]
+        others = [ascii_name(pr) for pr in em.row_props() if ascii_name(pr) not in state_ascii]
+        passthrough = dict(k.args.items)
+        k.args.items = {"mode": "", "rk_a": "", "ny": "", "WS": ""}
+        for o_ in others:
+            k.args.items[f"G_{o_}"] = ""
+        for v_ in views:
+            k.args.items[f"j_{v_}"] = ""
+        for c_ in used_coef:
+            k.args.items[c_] = used_coef[c_]
+        k.args.items.update(passthrough)
+
+        def block(lo: str, hi: str) -> list[str]:
+            return [ln.replace("@L@", lo).replace("@R@", hi) for ln in ops + body.lines]
+
+        def update(mode: int, t: str, r: str) -> list[str]:
+            if mode == 0:
+                return [f"acc_{t}[iy] = {r}", f"out_{t}[iy] = y0_{t}[iy] + rk_a * {r}"]
+            if mode == 1:
+                return [f"acc_{t}[iy] = acc_{t}[iy] + 2.0 * {r}", f"out_{t}[iy] = y0_{t}[iy] + rk_a * {r}"]
+            # the step's values: counted when not finite (x - x is 0 for finite x only)
+            if mode == 2:  # in place: one array read and written at the same index
+                return [f"y0_{t}[iy] = y0_{t}[iy] + rk_a * (acc_{t}[iy] + 1.0 * {r})",
+                        f"bad += (y0_{t}[iy] - y0_{t}[iy]) != 0.0"]
+            return [f"out_{t}[iy] = y0_{t}[iy] + rk_a * {r}", f"bad += (out_{t}[iy] - out_{t}[iy]) != 0.0"]
+
+        modes = (0, 1, 2) if method == "rk4" else (3,)
+        L = k.body
+        L.add("bad = 0  # how many of the step's values are not finite")
+        k.returns = "bad"
+        L.add("# the first and the last column: the periodic wrap")
+        L.add("for e in range(2 if ny > 1 else 1):")
+        with L.indent():
+            L.add("iy = 0 if e == 0 else ny - 1")
+            L.add("iyl = iy - 1 if iy > 0 else ny - 1")
+            L.add("iyr = iy + 1 if iy < ny - 1 else 0")
+            for ln in block("iyl", "iyr"):
+                L.add(ln)
+            for j, mode in enumerate(modes):
+                if len(modes) > 1:
+                    L.add(("if" if j == 0 else "elif" if j < len(modes) - 1 else "else") +
+                          (f" mode == {mode}:" if j < len(modes) - 1 else ":"))
+                with L.indent() if len(modes) > 1 else contextlib.nullcontext():
+                    for t, r in results:
+                        for ln in update(mode, t, r):
+                            L.add(ln)
+        L.add("# the interior columns: no branch, contiguous rows (vectorised)")
+        for j, mode in enumerate(modes):
+            if len(modes) > 1:
+                L.add(("if" if j == 0 else "elif" if j < len(modes) - 1 else "else") +
+                      (f" mode == {mode}:" if j < len(modes) - 1 else ":"))
+            with L.indent() if len(modes) > 1 else contextlib.nullcontext():
+                L.add("for iy in range(1, ny - 1):")
+                with L.indent():
+                    for ln in block("iy - 1", "iy + 1"):
+                        L.add(ln)
+                    for t, r in results:
+                        for ln in update(mode, t, r):
+                            L.add(ln)
+        import re
+
+        row_ref = re.compile(r"\b(?:rm|rc|rp|y0|acc|out)_(\w+)\[")
+
+        def to_row(m_) -> str:
+            arr = "WS" if m_.group(1) in state_ascii else f"G_{m_.group(1)}"
+            return f"{arr}[j_{m_.group(0)[:-1]}, "
+
+        L.lines = [row_ref.sub(to_row, ln) for ln in L.lines]
+        return k, em, [t for t, _ in results], views, list(used_coef) + list(passthrough), \
+            {**used_coef, **passthrough}
+
+    def _copy_row_kernel(self) -> str:
+        """``_copy_row(dst, i, src, j)``: dst[i, :] = src[j, :] (an explicit loop compiles
+        faster than numba's slice assignment)."""
+        if not any(k.name == "_copy_row" for k in self.kernels):
+            k = Kernel("_copy_row", "dst[i, :] = src[j, :]", Args(), Lines(1))
+            for a_ in ("dst", "i", "src", "j"):
+                k.args.items[a_] = a_
+            k.body.add("for c in range(dst.shape[1]):")
+            k.body.add("    dst[i, c] = src[j, c]")
+            self.namer.used.add("_copy_row")
+            self.kernels.append(k)
+        return "_copy_row"
+
+    def _grid_sweep(self, driver: ExprEmitter, s: ir.Integrate, eqs, method: str) -> None:
+        """Emit the row kernel and the sweep of a whole step in one pass over the rows (one
+        rank, >= 4 rows; the caller emits the stage-by-stage code for the other cases).
+
+        The integrated properties' rows live in one workspace ``WS`` per call (rows of y0
+        copied in one row ahead, stage states, acc, the seam rows), so the row kernel takes
+        one array for all of them. Block of rows per property (rk4, 28 rows): 0-7 y0 ring
+        (row r at r % 8), 8-19 Y2, Y3, Y4 rings (4 rows each), 20-23 acc ring, 24-26 row 0
+        of Y2, Y3, Y4, 27 row 0 of y0 (what the last rows wrap to). euler (6 rows): 0-3 y0
+        ring, 4 the new row, 5 row 0 of y0."""
+        row, em, targets, views, tail, tail_driver = self._grid_row_kernel(driver, s, eqs, method)
+        sn = ascii_name(s.set)
+        by_ascii = {ascii_name(eq.target): eq.target for eq in eqs}
+        state = [by_ascii[t] for t in targets]
+        props = em.row_props() + [t for t in state if t not in em.row_props()]
+        others = [p for p in em.row_props() if p not in state]
+        vec = {p: self.is_vector_prop(s.set, p) for p in props}
+        line = eqs[0].span.line
+        per = 28 if method == "rk4" else 6
+        base = {p: per * f for f, p in enumerate(state)}
+
+        def mat(p: str, src: str) -> str:
+            shape = "(nx, ny, %d)" % self.dim if vec[p] else "(nx, ny)"
+            return f"{src}[:nx * ny].reshape({shape})"
+
+        A = {p: f"A_{sn}_{ascii_name(p)}" for p in props}
+        M = {p: f"M_{ascii_name(p)}" for p in props}
+
+        def ws(p: str, rel: str) -> str:
+            return f"{base[p]} + {rel}" if base[p] else rel
+
+        k = Kernel(self.namer.fresh(f"k_{method}_sweep_{s.set}"),
+                   f"line {line}: {method} {s.set}, one step in one pass over the rows", Args(), Lines(1))
+        self.kernels.append(k)
+        k.args.items["nx"] = f"S[{s.set!r}].grid_shape[0]"
+        k.args.items["ny"] = f"S[{s.set!r}].grid_shape[1]"
+        k.args.items["rk_dt"] = "P_dt_step"
+        for p in props:
+            k.args.items[A[p]] = f"S[{s.set!r}].arrays[{p!r}]"
+        for n_ in tail:
+            k.args.items[n_] = tail_driver[n_]
+        k.returns = "nonfinite"
+        L = k.body
+        L.add("nonfinite = 0")
+        for p in props:
+            L.add(f"{M[p]} = {mat(p, A[p])}")
+        L.add(f"WS = np.empty(({per * len(state)}, ny))")
+
+        def call(rows: dict, y0: dict, acc: dict, out: dict) -> None:
+            """rows: property -> row index at r-1, r, r+1; y0/acc/out: state -> row index.
+            Computed indices go to locals first (numba takes no conditional expressions
+            among many call arguments)."""
+            parts = ["mode_", "rk_a", "ny", "WS"] + [M[p] for p in others]
+            idx = []
+            for p in em.row_props():
+                m, c, pp = rows[p]
+                idx += [m, c, pp] if p in em.operands else [c]
+            for t in state:
+                idx += [y0[t]] + ([acc[t]] if method == "rk4" else []) + [out[t]]
+            seen: dict[str, str] = {}
+            for x in idx:
+                if x.isidentifier() or x.isdigit():
+                    parts.append(x)
+                    continue
+                if x not in seen:
+                    seen[x] = f"j{len(seen)}"
+                    L.add(f"{seen[x]} = {x}")
+                parts.append(seen[x])
+            L.add(f"nonfinite += {row.name}({', '.join(parts + tail)})")
+
+        def wrap_rows(q: str):
+            """Rows q-1, q, q+1 (periodic) of a property the step does not change."""
+            return (f"{q} - 1 if {q} > 0 else nx - 1", q, f"{q} + 1 if {q} < nx - 1 else 0")
+
+        copy = self._copy_row_kernel()
+        if method == "rk4":
+            L.add("# y0 rows -4, -3 (the rows nx-4, nx-3) start the ring; row 0 kept for the wrap")
+            for p in state:
+                L.add(f"{copy}(WS, {ws(p, '27')}, {M[p]}, 0)")
+                L.add(f"{copy}(WS, {ws(p, '4')}, {M[p]}, nx - 4)")
+                L.add(f"{copy}(WS, {ws(p, '5')}, {M[p]}, nx - 3)")
+            L.add("# at time t stage st works on row t - st: it reads rows r-1..r+1 of the stage")
+            L.add("# before, done at t - 1 or t; rows -3..-1 (the rows nx-3..nx-1 at the start of")
+            L.add("# the step) give the later stages their rows -1 across the seam")
+            L.add("for t in range(-3, nx + 3):")
+            with L.indent():
+                L.add("if t < nx:")
+                with L.indent():
+                    L.add("# y0 row t + 1 into the ring (row nx is row 0 before the step)")
+                    L.add("u = t + 1")
+                    for p in state:
+                        L.add(f"{copy}(WS, {ws(p, '(u & 7)')}, {M[p]} if u < nx else WS, "
+                              f"(u + nx if u < 0 else u) if u < nx else {ws(p, '27')})")
+                L.add("for st in range(4):  # one call site: LLVM inlines the row kernel once")
+                with L.indent():
+                    L.add("r = t - st")
+                    L.add("if r < st - 3 or r >= nx:")
+                    L.add("    continue")
+                    L.add("q = r + nx if r < 0 else r")
+                    L.add("if st == 0:  # stage 1 reads y0 from its ring")
+                    L.add("    mode_ = 0")
+                    L.add("    rk_a = 0.5 * rk_dt")
+                    L.add("    im = (r - 1) & 7")
+                    L.add("    ic = r & 7")
+                    L.add("    ip = (r + 1) & 7")
+                    L.add("    io = 8 + (r & 3)")
+                    L.add("else:  # stage st + 1 reads the ring of the stage before (row nx: its row 0)")
+                    L.add("    mode_ = 1 if st < 3 else 2")
+                    L.add("    rk_a = 0.5 * rk_dt if st == 1 else (1.0 * rk_dt if st == 2 else rk_dt / 6.0)")
+                    L.add("    im = 4 * st + 4 + ((r - 1) & 3)")
+                    L.add("    ic = 4 * st + 4 + (r & 3)")
+                    L.add("    ip = 4 * st + 4 + ((r + 1) & 3) if r + 1 < nx else 23 + st")
+                    L.add("    io = 4 * st + 8 + (r & 3) if st < 3 else 0  # stage 4: y0 in place")
+                    L.add("iy0 = r & 7")
+                    L.add("ia = 20 + (r & 3)")
+                    rows = {}
+                    for p in em.row_props():
+                        rows[p] = ((ws(p, "im"), ws(p, "ic"), ws(p, "ip")) if p in state else wrap_rows("q"))
+                    call(rows, {p: ws(p, "iy0") for p in state}, {p: ws(p, "ia") for p in state},
+                         {p: ws(p, "io") for p in state})
+                    L.add("if st == 3:")
+                    with L.indent():
+                        L.add("# the step's result for row r")
+                        for p in state:
+                            L.add(f"{copy}({M[p]}, r, WS, {ws(p, 'iy0')})")
+                    L.add("elif r == 0:  # row 0 of the stage's result, for the last row's wrap")
+                    with L.indent():
+                        for p in state:
+                            L.add(f"{copy}(WS, {ws(p, '24 + st')}, WS, {ws(p, '8 + 4 * st')})")
+        else:
+            L.add("# y0 rows -1 and 0 start the ring; row 0 kept for the wrap of the last row")
+            for p in state:
+                L.add(f"{copy}(WS, {ws(p, '5')}, {M[p]}, 0)")
+                L.add(f"{copy}(WS, {ws(p, '3')}, {M[p]}, nx - 1)")
+                L.add(f"{copy}(WS, {ws(p, '0')}, {M[p]}, 0)")
+            L.add("mode_ = 3")
+            L.add("rk_a = 1.0 * rk_dt")
+            L.add("for r in range(nx):")
+            with L.indent():
+                L.add("u = r + 1")
+                for p in state:
+                    L.add(f"{copy}(WS, {ws(p, '(u & 3)')}, {M[p]} if u < nx else WS, u if u < nx else {ws(p, '5')})")
+                rows = {}
+                for p in em.row_props():
+                    rows[p] = ((ws(p, "((r - 1) & 3)"), ws(p, "(r & 3)"), ws(p, "((r + 1) & 3)"))
+                               if p in state else wrap_rows("r"))
+                call(rows, {p: ws(p, "(r & 3)") for p in state}, {}, {p: ws(p, "4") for p in state})
+                for p in state:
+                    L.add(f"{copy}({M[p]}, r, WS, {ws(p, '4')})")
+        sweep_call = k.call()
+        D = driver.lines
+        self.sweeps.append((s.set, tuple(state)))
+        D.add(f"if not self.parallel and S[{s.set!r}].grid_shape[0] >= 4:")
+        with D.indent():
+            D.add("# one pass over the rows: each stage a few rows behind the one before")
+            # the sweep counts the non-finite values it stored: see _check_method
+            D.add(f"_nonfinite = {sweep_call}")
+            D.add("_swept = self.flags.get('swept_finite', (-1, 0))")
+            D.add("self.flags['swept_finite'] = (self.step, (_swept[1] if _swept[0] == self.step else 0) "
+                  "+ (_nonfinite == 0))")
+
     def _verlet(self, driver: ExprEmitter, s: ir.Integrate, stmts, eqs) -> None:
         drift = [eq for eq in eqs if eq.target == "pos"]
         kicks = [eq for eq in eqs if eq.target != "pos"]
@@ -1158,18 +1772,76 @@ class ModuleGen:
         L.add(f"if not self.flags.get({flag!r}):")
         with L.indent():
             L.add("self.prime()")
-        for eq in kicks:
-            self._axpy(driver, s.set, eq.target, acc[eq.target], "P_dt_step", "0.5")
-        rhs = self._rhs_kernel(driver, s, drift, "verlet")
-        self._axpy(driver, s.set, "pos", rhs["pos"], "P_dt_step")
+        fuse = self._fusable_update(s, kicks + drift)
+        if fuse:  # half-kick and drift in one pass, from the accelerations of the last step
+            self._fused_update(driver, s, [(eq, "0.5", (acc[eq.target], "read")) for eq in kicks]
+                               + [(drift[0], "1.0", None)], "verlet")
+        else:
+            for eq in kicks:
+                self._axpy(driver, s.set, eq.target, acc[eq.target], "P_dt_step", "0.5")
+            rhs = self._rhs_kernel(driver, s, drift, "verlet")
+            self._axpy(driver, s.set, "pos", rhs["pos"], "P_dt_step")
         self._after_drift(driver, s.set)
         self._run_stmts(driver, stmts)
-        acc = self._rhs_kernel(driver, s, kicks, "verlet")
-        for eq in kicks:
-            self._axpy(driver, s.set, eq.target, acc[eq.target], "P_dt_step", "0.5")
+        if fuse:  # the new accelerations (kept for the next step) and the second half-kick
+            self._fused_update(driver, s, [(eq, "0.5", (acc[eq.target], "store")) for eq in kicks],
+                               "verlet")
+        else:
+            acc = self._rhs_kernel(driver, s, kicks, "verlet")
+            for eq in kicks:
+                self._axpy(driver, s.set, eq.target, acc[eq.target], "P_dt_step", "0.5")
 
 
 # --------------------------------------------------------------------------- driver statements
+
+
+def _check_method(gen: "ModuleGen") -> list[str]:
+    """``check()`` without the pass over the state when every integrated property was
+    computed in this step by a sweep that found all the values it stored finite; else (a
+    stage-by-stage run, a sweep that saw a NaN, step 0) the full check, which names the step,
+    the particle and the property."""
+    blocks = [n for tl in gen.program.of(ir.Timeloop) for n in tl.body if isinstance(n, ir.Integrate)]
+    every = [n for n in gen.program.walk() if isinstance(n, ir.Integrate)]
+    swept = {(sn, p) for sn, props in gen.sweeps for p in props}
+    state = {(sn, p) for sn, props in gen.state_props.items() for p in props}
+    if not gen.sweeps or len(blocks) != len(every) or len(gen.sweeps) != len(blocks) or swept != state:
+        return []
+    return ["    def check(self):",
+            '        """Skipped after a step whose sweeps stored only finite values."""',
+            "        if not self.parallel and self.flags.get('swept_finite') == "
+            f"(self.step - 1, {len(gen.sweeps)}):",
+            "            return",
+            "        super().check()",
+            ""]
+
+
+class GridRowEmitter(ExprEmitter):
+    """Expressions on one row of a grid set: a property is read from its row (``rc_U[iy]``,
+    rewritten to ``WS[j_rc_U, iy]`` once the kernel is complete), an operator application
+    is the local computed before the equations."""
+
+    def __init__(self, gen: ModuleGen, lines: Lines, args: Args, set_name: str):
+        super().__init__(gen, lines, args)
+        self.set_name = set_name
+        self.operands: dict[str, None] = {}  # properties read at rows r-1, r, r+1
+        self.ops: list[tuple[ir.Diff, V]] = []
+        self.read: dict[str, None] = {}  # properties read at the point
+
+    def array(self, set_name: str, prop: str) -> str:
+        if set_name != self.set_name:
+            raise CodegenError(None, f"set {set_name!r} read in a grid row kernel of {self.set_name!r}")
+        self.read.setdefault(prop, None)
+        return f"rc_{ascii_name(prop)}"
+
+    def row_props(self) -> list[str]:
+        return list(dict.fromkeys([*self.operands, *self.read]))
+
+    def _e_Diff(self, e: ir.Diff) -> V:
+        for node, v in self.ops:
+            if node == e:
+                return v
+        raise CodegenError(e, "a differential operator is only available in an integrator "
+                              "block or a particle loop over its set")
 
 
 class DriverEmitter(ExprEmitter):
@@ -1332,6 +2004,7 @@ def generate(ctx, path: str = "<string>") -> str:
     out.append("")
     out.append(observe)
     out.append("")
+    out.extend(_check_method(gen))
     out.append("    def prime(self):")
     out.append('        """What the first step needs before step 0 is observed (verlet forces)."""')
     out.append("        " + _bind_params(gen, "self.P"))
