@@ -42,34 +42,30 @@ class PeriodicSelfExchange:
                     f"periodic axis {a} is {d.length[a]:g} long, shorter than twice the "
                     f"neighbour range {margin:g}: a particle would meet two images of another"
                 )
+        periodic = np.asarray(d.periodic, np.bool_)
         for ps in sets:
             n = ps.n_local
-            base = ps.arrays["pos"][:n].astype(np.float64)
-            src = np.arange(n, dtype=np.int64)
-            shift = np.zeros((n, ps.dim))
-            # axis by axis, images of images included, so edges and corners are covered
-            for a in np.flatnonzero(d.periodic):
-                x = base[src, a] + shift[:, a]
-                low = np.flatnonzero(x < d.lo[a] + margin)
-                high = np.flatnonzero(x >= d.hi[a] - margin)
-                add_src = np.concatenate([src[low], src[high]])
-                add_shift = np.concatenate([shift[low], shift[high]])
-                add_shift[: low.size, a] += d.length[a]
-                add_shift[low.size :, a] -= d.length[a]
-                src = np.concatenate([src, add_src])
-                shift = np.concatenate([shift, add_shift])
-            g_src = src[n:].copy()
-            g_shift = shift[n:].copy()
+            g_src, g_shift = _periodic_images(ps.arrays["pos"], n, np.asarray(d.lo, np.float64),
+                                              np.asarray(d.hi, np.float64),
+                                              np.asarray(d.length, np.float64), periodic,
+                                              float(margin))
             ps.n_ghost = 0
-            ps.reserve(n + g_src.size)
+            ps.reserve(n + g_src.size)  # may reallocate: read the arrays after it
             ps.n_ghost = g_src.size
             self.src[ps.name] = g_src
             self.shift[ps.name] = g_shift
-            s = slice(n, n + g_src.size)
-            ps.arrays["pos"][s] = ps.arrays["pos"][g_src] + g_shift
-            ps.arrays["id"][s] = ps.arrays["id"][g_src]
+            if g_src.size == 0:
+                continue
+            _gather_shift(ps.arrays["pos"], n, g_src, g_shift)
+            _gather1(ps.arrays["id"], n, g_src)
             for name in ps.ghosted:
-                ps.arrays[name][s] = ps.arrays[name][g_src]
+                a = ps.arrays[name]
+                if a.ndim == 1:
+                    _gather1(a, n, g_src)
+                elif a.ndim == 2:
+                    _gather2(a, n, g_src)
+                else:
+                    a[n : n + g_src.size] = a[g_src]
 
     def update(self, ps: ParticleSet, names) -> None:
         src = self.src.get(ps.name)
@@ -87,6 +83,58 @@ class PeriodicSelfExchange:
                     _gather2(a, n, src)
             elif name != "id":
                 raise KeyError(f"property {name!r} of set {ps.name!r} is not ghosted")
+
+
+@njit(cache=True)
+def _periodic_images(pos, n, lo, hi, length, periodic, margin):
+    """(owned slot copied, shift added) of every periodic image within ``margin`` of the
+    domain: axis by axis over the owned slots and the images found so far (images of images
+    give the edges and corners); per axis the images shifted up (near lo) come first, then
+    those shifted down. One pass per axis to count, one to fill (numpy's version allocated
+    and concatenated a dozen arrays: ~5x slower for the LJ box)."""
+    dim = pos.shape[1]
+    total = n
+    src = np.arange(n, dtype=np.int64)
+    shift = np.zeros((n, dim))
+    for a in range(dim):
+        if not periodic[a]:
+            continue
+        low = lo[a] + margin
+        high = hi[a] - margin
+        n_low = 0
+        n_high = 0
+        for g in range(total):
+            x = pos[src[g], a] + shift[g, a]
+            if x < low:
+                n_low += 1
+            if x >= high:
+                n_high += 1
+        grown = total + n_low + n_high
+        src2 = np.empty(grown, np.int64)
+        shift2 = np.empty((grown, dim))
+        k_low = total
+        k_high = total + n_low
+        for g in range(total):
+            src2[g] = src[g]
+            for c in range(dim):
+                shift2[g, c] = shift[g, c]
+            x = pos[src[g], a] + shift[g, a]
+            if x < low:
+                src2[k_low] = src[g]
+                for c in range(dim):
+                    shift2[k_low, c] = shift[g, c]
+                shift2[k_low, a] += length[a]
+                k_low += 1
+            if x >= high:
+                src2[k_high] = src[g]
+                for c in range(dim):
+                    shift2[k_high, c] = shift[g, c]
+                shift2[k_high, a] -= length[a]
+                k_high += 1
+        src = src2
+        shift = shift2
+        total = grown
+    return src[n:].copy(), shift[n:].copy()
 
 
 @njit(cache=True)

@@ -34,6 +34,10 @@ from .particles import ParticleSet
 
 # guard against absurd cell counts (tiny cutoffs in a large box)
 _MAX_CELLS_PER_PARTICLE = 4
+# mean entries per row from which kernels gather the pairs within the cut-off first
+_LONG_ROW = 8
+# mean particles per (cut-off + skin)³ from which the cell grid is made of columns
+_DENSE = 6
 
 
 @dataclass
@@ -43,6 +47,11 @@ class Block:
     start: np.ndarray  # int64 (n_source_local + 1)
     index: np.ndarray  # int32 (nnz,): target slots
     half: bool  # Newton's third law inside this block (source is target)
+    max_row: int = 0  # the longest row: generated kernels size their per-row scratch by it
+    # per row, the end of its leading entries that were within cutoff - skin at the build:
+    # they stay within the cut-off until the next rebuild (each end moves <= skin/2), so
+    # kernels take them without a distance test (None: no such entries, test every one)
+    inner: np.ndarray | None = None
 
     @property
     def nnz(self) -> int:
@@ -54,18 +63,39 @@ class CellGrid:
 
     def __init__(self, lo, hi, cell_size: float, n_particles: int, reach: int = 2):
         """Cells of side >= cell_size / reach; a search visits ``reach`` cells each way
-        (reach 2 scans 2.2x less volume than 27 cells of full size, as LAMMPS's half bins)."""
+        (reach 2 scans 2.2x less volume than 27 cells of full size, as LAMMPS's half bins).
+
+        Dense 3-d sets (``_DENSE`` particles or more per cell_size³ on average) get columns
+        instead: cells of side >= cell_size across, ``fine`` times thinner along z. The
+        search (``_search_columns``) then reads, per neighbouring column, the one
+        contiguous run of slots whose z is within reach of the particle (narrowed by the
+        column's distance across): fewer and longer scans than 5x5x5 cells, -16 % for the
+        LJ liquid; a sparse packing (grains) keeps the cubes."""
         lo = np.asarray(lo, np.float64)
         hi = np.asarray(hi, np.float64)
         dim = lo.size
         ext = hi - lo
-        nc = np.maximum(1, np.floor(ext / cell_size * reach * (1 - 1e-12)).astype(np.int64))
         limit = max(27, _MAX_CELLS_PER_PARTICLE * max(n_particles, 1))
+        self.fine = 1
+        coarse = np.maximum(1, np.floor(ext / cell_size * (1 - 1e-12)).astype(np.int64))
+        per_cell = 0.5 * n_particles / float(np.prod(coarse))  # callers pass 2x the count
+        if dim == 3 and per_cell >= _DENSE:
+            self.fine = int(min(8, per_cell // 3))
+            nc = coarse.copy()
+            nc[2] = max(1, int(np.floor(ext[2] / cell_size * self.fine * (1 - 1e-12))))
+            if np.prod(nc) <= limit:
+                self._finish(lo, ext, nc, dim, 1)
+                return
+            self.fine = 1
+        nc = np.maximum(1, np.floor(ext / cell_size * reach * (1 - 1e-12)).astype(np.int64))
         while np.prod(nc) > limit and reach > 1:
             reach -= 1
             nc = np.maximum(1, np.floor(ext / cell_size * reach * (1 - 1e-12)).astype(np.int64))
         while np.prod(nc) > limit:
             nc = np.maximum(1, nc // 2)
+        self._finish(lo, ext, nc, dim, reach)
+
+    def _finish(self, lo, ext, nc, dim, reach) -> None:
         self.reach = int(reach)
         self.lo = np.zeros(3)
         self.lo[:dim] = lo
@@ -105,6 +135,16 @@ class NeighbourList:
     def range(self) -> float:
         return self.cutoff + self.skin
 
+    @property
+    def long_rows(self) -> bool:
+        """Whether the rows are long enough (on average) for generated kernels to gather
+        the entries within the cut-off first, then run the pair body without a branch
+        (ppme_analysis/codegen/emit.py): measured, a liquid's ~40 entries gain a quarter of
+        the kernel's time, a granular packing's ~3 lose a tenth."""
+        rows = sum(b.start.size - 1 for b in self.blocks.values())
+        nnz = sum(b.nnz for b in self.blocks.values())
+        return nnz >= _LONG_ROW * max(rows, 1)
+
     def block(self, source: str, target: str) -> Block:
         return self.blocks[(source, target)]
 
@@ -124,28 +164,43 @@ class NeighbourList:
             binned[t] = (cs_l, np.ascontiguousarray(pos[order_l]), order_l.astype(np.int32),
                          cs_g, np.ascontiguousarray(pos[order_g]), order_g.astype(np.int32), rank)
         r2 = self.range**2
+        # "surely inside": r < cutoff - skin at the build, so r < cutoff while no particle
+        # moved more than skin/2 (the rebuild criterion); 1e-9 below it against round-off
+        inner2 = (self.cutoff - self.skin) ** 2 * (1.0 - 1e-9) if self.cutoff > self.skin else -1.0
         for s in self.sources:
             ss = sets[s]
             for t in self.targets:
                 cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, rank = binned[t]
+                pos_t = sets[t].arrays["pos"]
                 same = s == t
                 half = self.half and same
                 key = (s, t)
                 cap = self._capacity.get(key, max(64, 32 * ss.n_local))
                 start = np.empty(ss.n_local + 1, np.int64)
+                inner = np.empty(ss.n_local, np.int64)
+                # one row's entries beyond cutoff - skin wait here while it is reordered
+                shell = np.empty(max(1, cslot_l.size + cslot_g.size), np.int32)
                 old = self.blocks.pop(key, None)  # free the old list before the new one
                 del old
                 while True:
                     index = np.empty(cap, np.int32)  # slots < 2**31: half the bytes of int64
-                    nnz = _search(ss.arrays["pos"], ss.n_local, rank, cs_l, cpos_l, cslot_l,
-                                  cs_g, cpos_g, cslot_g, grid.lo, grid.inv_cs, grid.nc,
-                                  grid.reach, r2, same, half, start, index)
+                    if grid.fine > 1:
+                        nnz = _search_columns(ss.arrays["pos"], ss.n_local, rank, cs_l, cpos_l,
+                                              cslot_l, cs_g, cpos_g, cslot_g, grid.lo,
+                                              grid.inv_cs, grid.nc, self.range, same, half,
+                                              start, index, inner2, inner, shell, pos_t)
+                    else:
+                        nnz = _search(ss.arrays["pos"], ss.n_local, rank, cs_l, cpos_l, cslot_l,
+                                      cs_g, cpos_g, cslot_g, grid.lo, grid.inv_cs, grid.nc,
+                                      grid.reach, r2, same, half, start, index)
+                        inner[:] = start[:-1]  # cubes (sparse sets, short rows): no split
                     if nnz <= cap:
                         break
                     cap = int(nnz * 1.1) + 16
                 # keep the buffer (at most ~10 % slack) rather than copying it: lower peak memory
                 self._capacity[key] = int(nnz * 1.1) + 16
-                self.blocks[key] = Block(s, t, start, index[:nnz], half)
+                max_row = int(np.max(start[1:] - start[:-1])) if ss.n_local else 0
+                self.blocks[key] = Block(s, t, start, index[:nnz], half, max_row, inner)
         self.builds += 1
 
     def pairs(self, sets: dict[str, ParticleSet], source: str, target: str) -> tuple[np.ndarray, np.ndarray]:
@@ -262,6 +317,133 @@ def _search(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, lo, in
 
 
 @njit(cache=True)
+def _scan_run(cpos, m0, m1, x0, x1, x2, r2, slots, skip, index, k):
+    """Candidates m0..m1 (room known): each slot written, kept when within range."""
+    for m in range(m0, m1):
+        d = x0 - cpos[m, 0]
+        d2 = d * d
+        d = x1 - cpos[m, 1]
+        d2 += d * d
+        d = x2 - cpos[m, 2]
+        d2 += d * d
+        j = slots[m]
+        index[k] = j
+        k += np.int64((d2 < r2) & (j != skip))
+    return k
+
+
+@njit(cache=True)
+def _scan_run_checked(cpos, m0, m1, x0, x1, x2, r2, slots, skip, index, k):
+    """The same near the end of ``index``: counts what does not fit (the caller grows it)."""
+    cap = index.size
+    for m in range(m0, m1):
+        d = x0 - cpos[m, 0]
+        d2 = d * d
+        d = x1 - cpos[m, 1]
+        d2 += d * d
+        d = x2 - cpos[m, 2]
+        d2 += d * d
+        j = slots[m]
+        if d2 < r2 and j != skip:
+            if k < cap:
+                index[k] = j
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def _search_columns(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, lo, inv_cs,
+                    nc, r, same, half, start, index, inner2, inner, shell, tpos):
+    """``_search`` on a grid of columns (3-d, ``CellGrid.fine`` > 1): per neighbouring
+    column (a, b), the z-window of half-width sqrt(r² - (distance to the column across)²)
+    is one contiguous run of cells. Half lists: owned targets in the columns after i's,
+    and in i's own column those after i in cell order; ghosts in every column. Positions
+    outside the grid are clamped into the border cells, so a border column reaches to
+    infinity across (no pruning there).
+
+    Each row is then reordered: its entries within sqrt(inner2) (up to ``inner[i]``), then
+    the others (through ``shell``); ``tpos`` are the target's positions by slot."""
+    cap = index.size
+    r2 = r * r
+    r2p = r2 * (1.0 + 1e-9)  # pruning only: conservative against rounding at cell edges
+    n0 = nc[0]
+    n1 = nc[1]
+    n2 = nc[2]
+    cs0 = 1.0 / inv_cs[0]
+    cs1 = 1.0 / inv_cs[1]
+    k = 0
+    for i in range(ns):
+        start[i] = k
+        x0 = spos[i, 0]
+        x1 = spos[i, 1]
+        x2 = spos[i, 2]
+        c0 = _cell_coord(x0, lo[0], inv_cs[0], n0)
+        c1 = _cell_coord(x1, lo[1], inv_cs[1], n1)
+        skip = i if same else -1
+        for a in range(_cell_coord(x0 - r, lo[0], inv_cs[0], n0),
+                       _cell_coord(x0 + r, lo[0], inv_cs[0], n0) + 1):
+            ex = 0.0
+            if a < c0 and a > 0:
+                ex = max(x0 - (lo[0] + (a + 1) * cs0), 0.0)
+            elif a > c0 and a < n0 - 1:
+                ex = max((lo[0] + a * cs0) - x0, 0.0)
+            for b in range(_cell_coord(x1 - r, lo[1], inv_cs[1], n1),
+                           _cell_coord(x1 + r, lo[1], inv_cs[1], n1) + 1):
+                ey = 0.0
+                if b < c1 and b > 0:
+                    ey = max(x1 - (lo[1] + (b + 1) * cs1), 0.0)
+                elif b > c1 and b < n1 - 1:
+                    ey = max((lo[1] + b * cs1) - x1, 0.0)
+                rem = r2p - ex * ex - ey * ey
+                if rem <= 0.0:
+                    continue
+                w = np.sqrt(rem)
+                z_lo = _cell_coord(x2 - w, lo[2], inv_cs[2], n2)
+                z_hi = _cell_coord(x2 + w, lo[2], inv_cs[2], n2)
+                row = (a * n1 + b) * n2
+                if not (half and (a < c0 or (a == c0 and b < c1))):
+                    m0 = cs_l[row + z_lo]
+                    m1 = cs_l[row + z_hi + 1]
+                    if half and a == c0 and b == c1:
+                        m0 = max(m0, rank[i] + 1)
+                    if k + (m1 - m0) <= cap:
+                        k = _scan_run(cpos_l, m0, m1, x0, x1, x2, r2, cslot_l, skip, index, k)
+                    else:
+                        k = _scan_run_checked(cpos_l, m0, m1, x0, x1, x2, r2, cslot_l, skip,
+                                              index, k)
+                m0 = cs_g[row + z_lo]
+                m1 = cs_g[row + z_hi + 1]
+                if m1 > m0:
+                    if k + (m1 - m0) <= cap:
+                        k = _scan_run(cpos_g, m0, m1, x0, x1, x2, r2, cslot_g, -1, index, k)
+                    else:
+                        k = _scan_run_checked(cpos_g, m0, m1, x0, x1, x2, r2, cslot_g, -1,
+                                              index, k)
+        # the row in two groups (a pass over its ~40 entries: cheaper than sorting
+        # ~170 candidates as they are scanned)
+        w = start[i]
+        ks = 0
+        for q in range(start[i], min(k, cap)):
+            j = index[q]
+            d = x0 - tpos[j, 0]
+            d2 = d * d
+            d = x1 - tpos[j, 1]
+            d2 += d * d
+            d = x2 - tpos[j, 2]
+            d2 += d * d
+            near = d2 < inner2
+            index[w] = j
+            shell[ks] = j
+            w += np.int64(near)
+            ks += np.int64(not near)
+        inner[i] = w
+        for q in range(ks):
+            index[w + q] = shell[q]
+    start[ns] = k
+    return k
+
+
+@njit(cache=True)
 def max_displacement2(pos, ref, n):
     """Largest squared displacement of the first n slots since ``ref`` was taken."""
     best = 0.0
@@ -273,6 +455,54 @@ def max_displacement2(pos, ref, n):
         if d2 > best:
             best = d2
     return best
+
+
+@njit(cache=True)
+def rebuild_due(pos, ref, n, lo, hi, check, half_skin2, moved):
+    """The per-step Verlet test in one pass: one of the first n positions is beyond a
+    checked side (``check[a]``), or (``moved``) moved more than the half skin since ``ref``
+    (squared: ``half_skin2``). Tested block by block with an OR (no branch per particle),
+    leaving at the first block that decides; an unchecked side is at infinity."""
+    dim = pos.shape[1]
+    blo = np.full(3, -np.inf)
+    bhi = np.full(3, np.inf)
+    for a in range(dim):
+        if check[a]:
+            blo[a] = lo[a]
+            bhi[a] = hi[a]
+    if n == 0:
+        return False
+    p = pos[:n].reshape(-1)  # rows of dim values (C order): constant strides below
+    r = ref[:n].reshape(-1) if moved else p
+    lim = half_skin2 if moved else np.inf
+    if dim == 3:
+        for b0 in range(0, n, 256):
+            hit = False
+            for i in range(b0, min(b0 + 256, n)):
+                x = p[3 * i]
+                y = p[3 * i + 1]
+                z = p[3 * i + 2]
+                dx = x - r[3 * i]
+                dy = y - r[3 * i + 1]
+                dz = z - r[3 * i + 2]
+                hit |= ((dx * dx + dy * dy + dz * dz > lim) | (x < blo[0]) | (x > bhi[0])
+                        | (y < blo[1]) | (y > bhi[1]) | (z < blo[2]) | (z > bhi[2]))
+            if hit:
+                return True
+        return False
+    for b0 in range(0, n, 256):
+        hit = False
+        for i in range(b0, min(b0 + 256, n)):
+            d2 = 0.0
+            for a in range(dim):
+                x = p[dim * i + a]
+                d = x - r[dim * i + a]
+                d2 += d * d
+                hit |= (x < blo[a]) | (x > bhi[a])
+            hit |= d2 > lim
+        if hit:
+            return True
+    return False
 
 
 @njit(cache=True)

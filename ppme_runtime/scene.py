@@ -25,7 +25,7 @@ import numpy as np
 from .contacts import ContactState
 from .domain import Domain
 from .ghosts import PeriodicSelfExchange
-from .neighbours import CellGrid, NeighbourList, any_outside, max_displacement2
+from .neighbours import CellGrid, NeighbourList, rebuild_due
 from .particles import ParticleSet
 
 
@@ -82,7 +82,9 @@ class Scene:
         self.rebuild()
         self.is_setup = True
 
-    def needs_rebuild(self) -> bool:
+    def needs_rebuild(self, reduce: bool = True) -> bool:
+        """Whether a rebuild is due (on any rank; ``reduce=False``: on this rank only,
+        for a caller that folds the flag into its own reduction, ppme_runtime/mpi.py)."""
         d = self.domain
         check = d.open.copy()
         if not self.lists:
@@ -93,15 +95,17 @@ class Scene:
             if ps.immobile or ps.n_local == 0:
                 continue
             pos = ps.arrays["pos"]
-            if check.any() and any_outside(pos, ps.n_local, d.lo, d.hi, check):
+            ref = self._ref_pos.get(name)
+            moved = bool(self.lists) and ref is not None
+            if moved and ref.shape[0] != ps.n_local:
                 flag = True
                 break
-            ref = self._ref_pos.get(name)
-            if self.lists and ref is not None:
-                if ref.shape[0] != ps.n_local or max_displacement2(pos, ref, ps.n_local) > half_skin2:
-                    flag = True
-                    break
-        if self.comm is not None:
+            # the sides and the displacement in one pass (ppme_runtime/neighbours.py)
+            if rebuild_due(pos, ref if moved else pos, ps.n_local, d.lo, d.hi, check,
+                           half_skin2, moved):
+                flag = True
+                break
+        if reduce and self.comm is not None:
             from mpi4py import MPI  # only under MPI
 
             flag = bool(self.comm.allreduce(flag, op=MPI.LOR))

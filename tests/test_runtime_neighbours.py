@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ppme_runtime import Domain, ParticleSet, PropSpec, Scene, brute_force_pairs
+from ppme_runtime import CellGrid, Domain, ParticleSet, PropSpec, Scene, brute_force_pairs
 
 
 def expected_entries(scene, s, t, r, half):
@@ -42,14 +42,14 @@ def listed_entries(scene, nl, s, t, expected=None):
     return set(out)
 
 
-def make_scene(boundaries, half, dim=3, n_a=400, n_b=150, seed=3):
+def make_scene(boundaries, half, dim=3, n_a=400, n_b=150, seed=3, cutoff=0.8, skin=0.25):
     rng = np.random.default_rng(seed)
     hi = np.array([5.0, 6.0, 4.5])[:dim]
     scene = Scene(Domain(np.zeros(dim), hi, boundaries))
     scene.add_set(ParticleSet("a", dim, {"v": PropSpec("vector")}, rng.uniform(0, 1, (n_a, dim)) * hi))
     scene.add_set(ParticleSet("b", dim, {}, rng.uniform(0, 1, (n_b, dim)) * hi, immobile=True,
                               first_id=10_000))
-    nl = scene.neighbour_list("nb", ["a", "b"], cutoff=0.8, skin=0.25, half=half)
+    nl = scene.neighbour_list("nb", ["a", "b"], cutoff=cutoff, skin=skin, half=half)
     scene.setup()
     return scene, nl
 
@@ -60,6 +60,18 @@ def make_scene(boundaries, half, dim=3, n_a=400, n_b=150, seed=3):
 def test_lists_match_brute_force_3d(boundaries, half):
     scene, nl = make_scene(boundaries, half)
     assert set(nl.blocks) == {("a", "a"), ("a", "b")}  # immobile b is a target only
+    for s, t in nl.blocks:
+        expected = expected_entries(scene, s, t, nl.range, half)
+        assert listed_entries(scene, nl, s, t, expected) == expected
+
+
+@pytest.mark.parametrize("half", [False, True])
+@pytest.mark.parametrize("boundaries", ["periodic", ("periodic", "open", "wall")])
+def test_dense_lists_on_columns_match_brute_force(boundaries, half):
+    # ~11 particles per range³: the grid is made of columns (the search by z-windows)
+    scene, nl = make_scene(boundaries, half, n_a=1500, cutoff=1.2, skin=0.3)
+    d, m = scene.domain, scene.margin
+    assert CellGrid(d.lo - m, d.hi + m, m, 2 * 1650).fine > 1
     for s, t in nl.blocks:
         expected = expected_entries(scene, s, t, nl.range, half)
         assert listed_entries(scene, nl, s, t, expected) == expected
@@ -132,3 +144,25 @@ def test_single_precision_positions():
         i, j = (int(np.flatnonzero(a.local("id") == x)[0]) for x in tuple(pair)[:2])
         d = scene.domain.minimum_image(P[i] - P[j])
         assert abs(np.linalg.norm(d) - nl.range) < 1e-5
+
+
+@pytest.mark.parametrize("half", [False, True])
+def test_rows_lead_with_entries_surely_inside_the_cutoff(half):
+    # Kernels take a row's entries before ``inner`` without a distance test: they must be
+    # exactly the entries closer than cutoff - skin at the build (slots index owned and
+    # ghost positions alike, so the plain distance between slots is the pair distance).
+    scene, nl = make_scene(("periodic", "open", "wall"), half, n_a=1500, cutoff=1.2, skin=0.3)
+    d, m = scene.domain, scene.margin
+    assert CellGrid(d.lo - m, d.hi + m, m, 2 * 1650).fine > 1  # the column search splits rows
+    inner_r = nl.cutoff - nl.skin
+    split_rows = 0
+    for (s, t), b in nl.blocks.items():
+        P, Q = scene[s].arrays["pos"], scene[t].arrays["pos"]
+        for i in range(b.start.size - 1):
+            lo, hi, mid = b.start[i], b.start[i + 1], b.inner[i]
+            assert lo <= mid <= hi
+            r = np.linalg.norm(Q[b.index[lo:hi]] - P[i], axis=1)
+            assert np.all(r[: mid - lo] < inner_r)
+            assert np.all(r[mid - lo:] >= inner_r * (1 - 1e-9))
+            split_rows += lo < mid < hi
+    assert split_rows > 0  # rows really hold both kinds of entries
