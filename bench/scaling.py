@@ -11,10 +11,13 @@ step against what a full-property exchange of the same ghosts would send (the sa
 sending only the properties the liveness pass marks as read across neighbours).
 
 Sizes: Lennard-Jones 32,000 atoms (LAMMPS in.lj), DEM avalanche 10,800 grains plus the
-wall grains, Gray-Scott 256 x 256 (the example's grid; 512 x 512 on the same box breaks the
-stability limit at dt = 1 s). The machine has 2 cores shared with other jobs: the load
-average is printed next to the figures, and wall-clock efficiency falls when another job
-takes a core (MPI ranks that wait spin).
+wall grains, Gray-Scott 256 x 256 for 400 steps (the example's grid; 512 x 512 on the same
+box breaks the stability limit at dt = 1 s). The machine has 2 cores shared with other
+jobs: the load average is printed next to the figures, and wall-clock efficiency falls when
+another job takes a core. So a second table splits each rank's CPU time of the stepping
+into compute and communication (seconds inside MPI calls, waiting included, and packing,
+from ``MPIExchange.times``), with the CPU efficiency it implies: a result that can be
+judged under load.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ SCENES = {
     # name: (runner scene, size overrides, steps, quick size, quick steps, params)
     "lj": ("lennard_jones", ["L=20"], 200, ["L=8"], 100, []),
     "dem": ("dem_avalanche_full", [], 1000, [], 50, []),
-    "gs": ("gray_scott", ["G=256"], 100, ["G=64"], 40, []),
+    "gs": ("gray_scott", ["G=256"], 400, ["G=64"], 40, []),
 }
 
 
@@ -82,6 +85,7 @@ def main(argv=None) -> int:
         return 2
     names = a.scene or list(SCENES)
     rows = []
+    splits = []
     with tempfile.TemporaryDirectory(prefix="ppme-scaling-") as tmp:
         for name in names:
             scene, size, steps, qsize, qsteps, params = SCENES[name]
@@ -89,8 +93,9 @@ def main(argv=None) -> int:
                 size, steps = qsize, qsteps
             steps = a.steps or steps
             load_before = load()
-            # a first short run compiles (numba cache) so that the timed runs do not
+            # first short runs compile (numba cache) so that the timed runs do not
             run(scene, 1, 2, size, params, tmp)
+            run(scene, 2, 2, size, params, tmp)
             one = run(scene, 1, steps, size, params, tmp)
             two = run(scene, 2, steps, size, params, tmp)
             n = one["n_mobile"]
@@ -112,6 +117,7 @@ def main(argv=None) -> int:
                          [r["cpu"] for r in ranks], ghost, full,
                          max(r["n_local"] for r in ranks) / (n / 2),
                          sum(r["migrated"] for r in ranks), load_before, load()))
+            splits.append((name, one["ranks"][0], ranks))
     print(f"{'scene':6} {'particles':>9} {'steps':>5} {'1 rank p-s/s':>13} {'2 ranks p-s/s':>14} "
           f"{'effic.':>7} {'cpu 1r':>7} {'cpu 2r (per rank)':>18} {'ghost B/step':>13} "
           f"{'full B/step':>12} {'saving':>7} {'imbal.':>6} {'migr.':>6}  load before/after")
@@ -122,7 +128,45 @@ def main(argv=None) -> int:
               f"{saving:>7} {imb:6.3f} {migr:6d}  {l0} / {l1}")
     print(f"\n{os.cpu_count()} cores; load average now {load()} (1, 5, 15 min). "
           "Efficiency = 2-rank rate / (2 x 1-rank rate), wall time of the stepping.")
+    print_split(splits)
     return 0
+
+
+# what each kind of communication time is (MPIExchange.times, ppme_runtime/mpi.py)
+COMM_KINDS = (("wait_step", "step reduction + ghost refresh (waited together)"),
+              ("wait_ghosts", "ghost refresh outside _sync"),
+              ("wait_check", "non-finite check"), ("wait_halo", "grid halo rows"),
+              ("pack", "packing ghost rows, own periodic images"),
+              ("migrate", "migration + balance at rebuilds"),
+              ("wait_rebuild", "ghost build exchange at rebuilds"))
+
+
+def print_split(splits) -> None:
+    """Per rank: CPU seconds of the stepping split into compute and communication (time
+    inside MPI calls, waiting for the other rank included, plus packing). mpich waits by
+    spinning, so a rank's CPU time includes its waits; the compute part is what the rank
+    would need if communication were free, and ``cpu efficiency`` =
+    1-rank CPU / (2 x the larger rank's compute CPU) is the bound a quiet machine can reach."""
+    print("\nper-rank split of the stepping (CPU s; wall s in brackets):")
+    print(f"{'scene':6} {'rank':>4} {'owned':>7} {'step cpu':>9} {'compute':>9} {'comm':>9} "
+          f"{'comm %':>7}  comm by kind (cpu s)")
+    for name, one, ranks in splits:
+        compute = []
+        for r, st in enumerate(ranks):
+            cpu_by = st.get("comm", {}).get("cpu", {})
+            wall_by = st.get("comm", {}).get("wall", {})
+            comm_cpu = sum(v for k, v in cpu_by.items() if k != "rebuild_total")
+            comm_wall = sum(v for k, v in wall_by.items() if k != "rebuild_total")
+            comp = st["cpu"] - comm_cpu
+            compute.append(comp)
+            kinds = ", ".join(f"{k} {cpu_by[k]:.3f}" for k, _ in COMM_KINDS if cpu_by.get(k))
+            print(f"{name:6} {r:4d} {st['n_local']:7d} {st['cpu']:9.3f} {comp:9.3f} "
+                  f"{comm_cpu:9.3f} {comm_cpu / max(st['cpu'], 1e-12):7.1%}  {kinds}"
+                  f"  [wall: step {st.get('wall', float('nan')):.3f}, comm {comm_wall:.3f}]")
+        print(f"{name:6} 1-rank cpu {one['cpu']:.3f} s: cpu efficiency "
+              f"{one['cpu'] / (2 * max(st['cpu'] for st in ranks)):.0%} (with waits), "
+              f"{one['cpu'] / (2 * max(compute)):.0%} (compute only)")
+    print("kinds: " + "; ".join(f"{k} = {v}" for k, v in COMM_KINDS))
 
 
 if __name__ == "__main__":

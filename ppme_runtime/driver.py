@@ -181,6 +181,11 @@ class SimulationBase:
         sc = self.scene
         if not sc.lists:
             return
+        if self.parallel:
+            from .mpi import sync_parallel
+
+            sync_parallel(self)  # one reduction per step, overlapped with the ghost refresh
+            return
         if not sc.maybe_rebuild():
             for name, ps in sc.sets.items():
                 if not ps.immobile:
@@ -210,6 +215,10 @@ class SimulationBase:
         w.write(self.scene.sets[set_name], list(props), self.step, self.time)
 
     def _row(self, name: str, values: dict) -> None:
+        if self.parallel:
+            from .mpi import settle_checks
+
+            settle_checks(self)  # a deferred non-finite check stops the run before output
         self.last_row = dict(values)
         self.rows.setdefault(name, []).append((self.step, self.time, dict(values)))
         if self.out_dir is None or self.rank != 0:
@@ -258,6 +267,10 @@ class SimulationBase:
             self.step_once()
             if progress is not None:
                 progress(self)
+        if self.parallel:
+            from .mpi import settle_checks
+
+            settle_checks(self)  # the last step's non-finite check (deferred under MPI)
 
     def snapshot(self, path) -> Path | None:
         """A PNG of the first set that the timeloop integrates, coloured by its first state."""

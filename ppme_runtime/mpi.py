@@ -17,14 +17,21 @@ never split), or at grid-cell boundaries for a set created on a grid.
   (shift by -L, 0, +L per periodic axis); each hit becomes a ghost on that rank (a shifted
   one on this rank when the rank spans a periodic axis). Ghosts carry ``pos``, ``id`` and
   only the set's ``ghosted`` properties (the liveness result).
-- ``update(set, names)``: the same ghosts, refreshed with one ``Alltoallv`` of the named
-  properties (positions with their image shift added by the sender).
+- ``update(set, names)`` / ``start_update``: the same ghosts refreshed point to point, one
+  persistent message per property and peer, packed by numba kernels and received straight
+  into the ghost slots (positions with their image shift added by the sender); a rank's
+  own periodic images are a local copy.
 - ``migrate(scene, tables)`` (called by ``Scene.rebuild`` after wrapping and removal, before
   ghosts and lists): an owned particle whose position is in another rank's box moves there
   with all its properties and its id, and the rows of every contact table whose first
   particle it is (contacts are keyed by ids) move with it; then the particle imbalance is
   measured and, above ``threshold``, the cuts are moved to the new quantiles and the
   particles migrate once more.
+
+Per step (``sync_parallel``, ``check_finite_collective``): one small ``Iallreduce`` carries
+every rank's rebuild flag and the verdict of the previous step's non-finite check, while
+the ghost messages travel; so a step of a scene with neighbour lists synchronises once.
+``MPIExchange.times`` keeps the seconds spent communicating, for ``bench/scaling.py``.
 
 Newton's third law across ranks is avoided, not accumulated back: the generated scenes use
 full lists, and a half list lists a pair with a ghost from both sides (``neighbours.py``),
@@ -37,8 +44,12 @@ bit for bit; grid stencils are bit-identical (same formula, same order).
 
 from __future__ import annotations
 
+import atexit
 import itertools
+import os
 import sys
+import time as _time
+import weakref
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -49,13 +60,40 @@ from .checks import NonFiniteError, find_nonfinite
 from .output import _VTK_TYPES, CSVSeries, atomic_write_text, write_vtu
 from .particles import ParticleSet
 
-DEFAULT_IMBALANCE_THRESHOLD = 1.15  # max / mean owned particles that triggers new cuts
+# max / mean owned particles that triggers new cuts (at a rebuild). Low, because every
+# rank waits for the busiest one at each step: 2 % more particles on one rank cost about
+# 2 % of the step, a rebalance costs one allgather of a coordinate and a migration.
+# (Lennard-Jones needs it: a lattice plane on the periodic seam splits in two as soon as
+# the atoms vibrate, leaving one rank ~2.5 % more atoms.)
+DEFAULT_IMBALANCE_THRESHOLD = 1.02
+
+
+_MPI_MODULE = None
 
 
 def _MPI():
-    from mpi4py import MPI  # only ever imported on a run with ranks
+    global _MPI_MODULE
+    if _MPI_MODULE is None:
+        from mpi4py import MPI  # only ever imported on a run with ranks
 
-    return MPI
+        _MPI_MODULE = MPI
+    return _MPI_MODULE
+
+
+# os.sched_yield is missing on some platforms (macOS): there the plain Waitall is used
+_YIELD = os.environ.get("PPME_MPI_YIELD", "1") != "0" and hasattr(os, "sched_yield")
+
+
+def _waitall(reqs) -> None:
+    """Wait for the requests, giving the core away between polls: on a machine with more
+    busy processes than cores the rank we wait for may need this core (mpich's own wait
+    spins). On an idle machine a poll and a ``sched_yield`` cost about a microsecond."""
+    Request = _MPI().Request
+    if not _YIELD:
+        Request.Waitall(reqs)
+        return
+    while not Request.Testall(reqs):
+        os.sched_yield()
 
 
 # ---------------------------------------------------------------------- decomposition
@@ -157,6 +195,49 @@ class Decomposition:
             cuts.append(domain.lo[a] + k * spacing[a])
         return cls(domain, dims, cuts)
 
+    @classmethod
+    def least_loaded(cls, domain, size: int, points: np.ndarray, margin: float) -> "Decomposition":
+        """Of the ways to give the ``MPI.Compute_dims`` factors to the axes (cuts at the
+        quantiles), the one whose busiest rank holds the fewest particles plus ghosts,
+        counted on these points: a step waits for that rank. The split axis is chosen by
+        particle counts, not by lengths alone (a periodic axis pays for its seam, an axis
+        along which the particles are sparse or lumpy gets more ghosts); ties keep the
+        longest-extent choice (``choose_dims``)."""
+        points = np.asarray(points, float).reshape(-1, domain.dim)
+        default = choose_dims(size, cls._extents(domain, points))
+        candidates = [default]
+        for perm in itertools.permutations(default):
+            if list(perm) not in candidates:
+                candidates.append(list(perm))
+        best, best_load = None, None
+        for dims in candidates:
+            dec = cls.from_points(domain, size, points, dims=dims)
+            load = int(dec.particles_with_ghosts(points, margin).max())
+            if best is None or load < best_load:
+                best, best_load = dec, load
+        return best
+
+    def particles_with_ghosts(self, points: np.ndarray, margin: float) -> np.ndarray:
+        """Per rank: the points (and periodic images) inside its box widened by margin, i.e.
+        owned particles plus ghosts."""
+        d = self.domain
+        per = np.flatnonzero(d.periodic)
+        counts = np.zeros(self.size, np.int64)
+        boxes = [self.box(r) for r in range(self.size)]
+        low = points < d.lo + margin    # an image shifted by +L can only reach a box if so
+        high = points >= d.hi - margin  # ... and by -L
+        for c in itertools.product((-1, 0, 1), repeat=per.size):
+            ok = np.ones(points.shape[0], bool)
+            for a, sg in zip(per, c):
+                if sg:
+                    ok &= low[:, a] if sg > 0 else high[:, a]
+            x = points[ok]
+            if per.size:
+                x[:, per] += np.asarray(c) * d.length[per]
+            for r, (lo, hi) in enumerate(boxes):
+                counts[r] += int(np.all((x >= lo - margin) & (x < hi + margin), axis=1).sum())
+        return counts
+
     @staticmethod
     def _extents(domain, points) -> np.ndarray:
         """The length to split per axis: the domain's on periodic axes, else the particles'
@@ -233,14 +314,182 @@ def _rows_where(table_block, mask):
 
 # ---------------------------------------------------------------------- the exchange
 class _GhostPlan:
-    """Who gets which of my particles as ghosts, and how many ghosts I get from whom."""
+    """Who gets which of my particles as ghosts, and how many ghosts I get from whom.
 
-    def __init__(self, slots, shift, scount, rcount):
-        self.slots = slots          # my owned slots, grouped by destination rank
-        self.shift = shift          # image shift added to each one's position
+    Ghosts from rank r occupy slots ``n + recv_off[r]`` on (rank order, my own periodic
+    images at my rank's place, as ``Alltoallv`` laid them out at the build). A refresh sends
+    each property in its own message straight from a packed buffer into those slots of the
+    peer's array (persistent requests, no unpacking); my own images are a local copy."""
+
+    def __init__(self, n, slots_by_rank, shifts_by_rank, scount, rcount, rank, tag):
+        self.n = n                  # ghosts start here (owned slots do not change until a rebuild)
         self.scount = scount        # rows sent per rank
         self.rcount = rcount        # rows received per rank (my ghosts, in rank order)
-        self.offsets = np.concatenate([[0], np.cumsum(scount)])
+        self.recv_off = np.concatenate([[0], np.cumsum(rcount)[:-1]]).astype(np.int64)
+        self.peers = [r for r in range(scount.size) if r != rank and (scount[r] or rcount[r])]
+        send = [slots_by_rank[r] for r in self.peers]
+        self.send_slots = np.concatenate(send).astype(np.int64) if send else np.zeros(0, np.int64)
+        shifts = [shifts_by_rank[r] for r in self.peers]
+        dim = shifts_by_rank[rank].shape[1]
+        self.send_shift = (np.ascontiguousarray(np.concatenate(shifts), dtype=np.float64)
+                           if shifts else np.zeros((0, dim)))
+        self.send_off = np.concatenate([[0], np.cumsum([scount[r] for r in self.peers])]
+                                       ).astype(np.int64)
+        self.self_slots = np.asarray(slots_by_rank[rank], np.int64)
+        self.self_shift = np.ascontiguousarray(shifts_by_rank[rank], dtype=np.float64)
+        self.self_dst = n + int(self.recv_off[rank])
+        self.tag = tag              # first message tag of this set (one per property)
+        self.requests: dict = {}    # property names -> (requests, bound arrays, send buffers)
+
+    def free(self) -> None:
+        for ref in self.requests.values():
+            for q in ref.reqs:
+                q.Free()
+        self.requests.clear()
+
+
+class _Refresh:
+    """One prepared ghost refresh (a set, some properties): packing calls, persistent
+    requests, local copies of my own images, and the bytes it sends."""
+
+    def __init__(self, names, bound):
+        self.names = names
+        self.bound = bound          # the property arrays the receives write into
+        self.packs: list = []
+        self.copies: list = []
+        self.reqs: list = []
+        self.nbytes = 0
+        self.full_nbytes = 0
+
+    def valid(self, ps: ParticleSet, plan: _GhostPlan) -> bool:
+        if ps.n_local != plan.n:
+            return False
+        arrays = ps.arrays
+        for nm, a in zip(self.names, self.bound):
+            if arrays[nm] is not a:
+                return False
+        return True
+
+
+class CommTimes:
+    """Wall and CPU seconds this rank spent in communication, per kind: inside MPI calls
+    (``wait_*``: transfer plus waiting for the other ranks) and packing ghost rows
+    (``pack``). ``bench/scaling.py`` prints them against the step time, so that the split
+    of a 2-rank run into compute and communication can be judged on a loaded machine."""
+
+    def __init__(self):
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+
+    def add(self, kind: str, wall0: float, cpu0: float) -> None:
+        self.wall[kind] = self.wall.get(kind, 0.0) + (_time.perf_counter() - wall0)
+        self.cpu[kind] = self.cpu.get(kind, 0.0) + (_time.process_time() - cpu0)
+
+    def as_dict(self) -> dict:
+        return {"wall": dict(self.wall), "cpu": dict(self.cpu)}
+
+
+@njit(cache=True)
+def _pack_rows(a, slots, out):
+    """out[g] = a[slots[g]] (rows; a 1-d property is passed as a (cap, 1) view)."""
+    for g in range(slots.size):
+        s = slots[g]
+        for c in range(a.shape[1]):
+            out[g, c] = a[s, c]
+
+
+@njit(cache=True)
+def _pack_shifted(a, slots, shift, out):
+    """out[g] = a[slots[g]] + shift[g] (positions of periodic images)."""
+    for g in range(slots.size):
+        s = slots[g]
+        for c in range(a.shape[1]):
+            out[g, c] = a[s, c] + shift[g, c]
+
+
+@njit(cache=True)
+def _ghost_hits(pos, n, my_lo, my_hi, dlo, dhi, margin, shifts, signs, box_lo, box_hi, me):
+    """Every (rank, owned slot, image k) such that image k of the particle lies in that
+    rank's box widened by margin (my own box unshifted excepted), in no particular order
+    (``build`` sorts them by rank, image, slot: the ghost order of the numpy version)."""
+    dim = pos.shape[1]
+    cap = 16 + 2 * n
+    out_r = np.empty(cap, np.int64)
+    out_i = np.empty(cap, np.int64)
+    out_k = np.empty(cap, np.int64)
+    cnt = 0
+    low = np.zeros(dim, np.bool_)
+    high = np.zeros(dim, np.bool_)
+    x = np.empty(dim)
+    for i in range(n):
+        # only a particle within margin of my faces can be within margin of another box
+        near = False
+        for a in range(dim):
+            if pos[i, a] < my_lo[a] + margin or pos[i, a] >= my_hi[a] - margin:
+                near = True
+        if not near:
+            continue
+        for a in range(dim):
+            low[a] = pos[i, a] < dlo[a] + margin
+            high[a] = pos[i, a] >= dhi[a] - margin
+        for k in range(shifts.shape[0]):
+            # an image shifted by +L (-L) along an axis can only reach a box when the
+            # particle is within margin of the domain's low (high) side there
+            ok = True
+            for a in range(dim):
+                sg = signs[k, a]
+                if (sg > 0 and not low[a]) or (sg < 0 and not high[a]):
+                    ok = False
+                    break
+            if not ok:
+                continue
+            for a in range(dim):
+                x[a] = pos[i, a] + shifts[k, a]
+            for r in range(box_lo.shape[0]):
+                if r == me and k == 0:
+                    continue
+                inside = True
+                for a in range(dim):
+                    if not (x[a] >= box_lo[r, a] - margin and x[a] < box_hi[r, a] + margin):
+                        inside = False
+                        break
+                if inside:
+                    if cnt == cap:
+                        cap *= 2
+                        out_r = _grow(out_r, cap)
+                        out_i = _grow(out_i, cap)
+                        out_k = _grow(out_k, cap)
+                    out_r[cnt] = r
+                    out_i[cnt] = i
+                    out_k[cnt] = k
+                    cnt += 1
+    return out_r[:cnt], out_i[:cnt], out_k[:cnt]
+
+
+@njit(cache=True)
+def _grow(a, cap):
+    b = np.empty(cap, a.dtype)
+    b[:a.size] = a
+    return b
+
+
+_LIVE_EXCHANGES: "weakref.WeakSet" = weakref.WeakSet()
+
+
+def _track(ex) -> None:
+    """Persistent requests must be freed before ``MPI_Finalize`` (mpich warns otherwise): one
+    exit hook, registered after mpi4py's own, so it runs first."""
+    if not _LIVE_EXCHANGES and not getattr(_track, "registered", False):
+        atexit.register(_free_live_exchanges)
+        _track.registered = True
+    _LIVE_EXCHANGES.add(ex)
+
+
+def _free_live_exchanges() -> None:
+    if _MPI().Is_finalized():
+        return
+    for ex in list(_LIVE_EXCHANGES):
+        ex.free()
 
 
 class MPIExchange:
@@ -263,6 +512,11 @@ class MPIExchange:
         self.contacts_migrated = 0      # contact rows this rank sent away
         self.rebalances = 0
         self.imbalance = 1.0
+        self.times = CommTimes()
+        self.pending_check = None       # a non-finite check waiting for the step's reduction
+        self.sync_names: dict[str, tuple] = {}  # set -> what _sync refreshes (pos + ghosted)
+        self.grid_refresh: dict = {}    # (set, arrays) -> persistent halo-row requests
+        _track(self)
         per = np.flatnonzero(domain.periodic)
         combos = [np.zeros(domain.dim)]
         signs = [np.zeros(domain.dim, np.int64)]
@@ -296,54 +550,39 @@ class MPIExchange:
                     f"periodic axis {a} is {d.length[a]:g} long, shorter than twice the "
                     f"neighbour range {margin:g}: a particle would meet two images of another")
         self.margin = margin
+        for plan in self.plans.values():
+            plan.free()
+        self.plans = {}
         boxes = [self.decomp.box(r) for r in range(self.size)]
+        box_lo = np.array([b[0] for b in boxes], dtype=np.float64)
+        box_hi = np.array([b[1] for b in boxes], dtype=np.float64)
         my_lo, my_hi = boxes[self.rank]
-        for ps in sets:
+        shifts = np.array(self.shifts, dtype=np.float64)
+        signs = np.array(self.shift_signs, dtype=np.int64)
+        for set_index, ps in enumerate(sets):
+            w0, c0 = _time.perf_counter(), _time.process_time()
             n = ps.n_local
-            pos = ps.arrays["pos"][:n].astype(np.float64)
-            # only a particle within margin of my faces can be within margin of another box
-            near = np.zeros(n, bool)
-            for a in range(d.dim):
-                near |= (pos[:, a] < my_lo[a] + margin) | (pos[:, a] >= my_hi[a] - margin)
-            cand = np.flatnonzero(near)
-            cpos = pos[cand]
-            slots = [[] for _ in range(self.size)]
-            shifts = [[] for _ in range(self.size)]
-            # an image shifted by +L (-L) along an axis can only reach a box if the particle
-            # is within margin of the domain's low (high) side there: filter before testing
-            low = cpos < d.lo + margin
-            high = cpos >= d.hi - margin
-            for k, s in enumerate(self.shifts):
-                sg = self.shift_signs[k]
-                if k:
-                    ok = np.ones(cand.size, bool)
-                    for a in np.flatnonzero(sg):
-                        ok &= low[:, a] if sg[a] > 0 else high[:, a]
-                    sub = np.flatnonzero(ok)
-                    if sub.size == 0:
-                        continue
-                    xs = cpos[sub] + s
-                else:
-                    sub = None
-                    xs = cpos
-                for r in range(self.size):
-                    if r == self.rank and k == 0:
-                        continue
-                    lo, hi = boxes[r]
-                    hit = np.all((xs >= lo - margin) & (xs < hi + margin), axis=1)
-                    if hit.any():
-                        sel = cand[hit] if sub is None else cand[sub[hit]]
-                        slots[r].append(sel)
-                        shifts[r].append(np.broadcast_to(s, (sel.size, d.dim)))
-            slot_cat = [np.concatenate(s) if s else np.zeros(0, np.int64) for s in slots]
-            shift_cat = [np.concatenate(s) if s else np.zeros((0, d.dim)) for s in shifts]
+            pos = np.ascontiguousarray(ps.arrays["pos"][:n], dtype=np.float64)
+            hit_rank, hit_slot, hit_image = _ghost_hits(
+                pos, n, np.asarray(my_lo, np.float64), np.asarray(my_hi, np.float64),
+                np.asarray(d.lo, np.float64), np.asarray(d.hi, np.float64), float(margin),
+                shifts, signs, box_lo, box_hi, self.rank)
+            order = np.lexsort((hit_slot, hit_image, hit_rank))
+            scount = np.bincount(hit_rank, minlength=self.size).astype(np.int64)
+            bounds = np.concatenate([[0], np.cumsum(scount)])
+            slot_sorted = hit_slot[order]
+            shift_sorted = shifts[hit_image[order]]
+            slot_cat = [slot_sorted[bounds[r]:bounds[r + 1]] for r in range(self.size)]
+            shift_cat = [shift_sorted[bounds[r]:bounds[r + 1]] for r in range(self.size)]
             names = ["pos", "id", *sorted(ps.ghosted)]
             blocks = [_pack(ps, names, slot_cat[r], shift_cat[r]) for r in range(self.size)]
             ncols = sum(c for _, c in _columns(ps, names))
+            self.times.add("pack", w0, c0)
+            w0, c0 = _time.perf_counter(), _time.process_time()
             recv, rcount = _alltoallv(self.comm, blocks, ncols)
-            scount = np.array([s.size for s in slot_cat], dtype=np.int64)
-            self.plans[ps.name] = _GhostPlan(np.concatenate(slot_cat).astype(np.int64),
-                                             np.concatenate(shift_cat), scount, rcount)
+            self.times.add("wait_rebuild", w0, c0)
+            self.plans[ps.name] = _GhostPlan(n, slot_cat, shift_cat, scount, rcount, self.rank,
+                                             tag=1000 + 64 * set_index)
             self._account(ps, names, int(scount.sum()))
             k = recv.shape[0]
             ps.n_ghost = 0
@@ -353,49 +592,144 @@ class MPIExchange:
                 ps.arrays[nm][n:n + k] = v
 
     def update(self, ps: ParticleSet, names) -> None:
+        """Refresh the named properties of the ghosts (between rebuilds)."""
+        reqs = self.start_update(ps, names)
+        if reqs:
+            w0, c0 = _time.perf_counter(), _time.process_time()
+            _waitall(reqs)
+            self.times.add("wait_ghosts", w0, c0)
+
+    def start_update(self, ps: ParticleSet, names) -> list:
+        """Pack and start the ghost refresh of the named properties; my own periodic images
+        are copied while the messages travel. Returns the requests to wait for (the ghost
+        slots are valid once they complete)."""
         plan = self.plans.get(ps.name)
         if plan is None:
-            return
+            return []
+        w0, c0 = _time.perf_counter(), _time.process_time()
+        key = tuple(names)
+        ref = plan.requests.get(key)
+        if ref is None or not ref.valid(ps, plan):
+            ref = self._prepare(ps, plan, key)
+        for fn, args in ref.packs:
+            fn(*args)
+        if ref.reqs:
+            _MPI().Prequest.Startall(ref.reqs)
+        for fn, args in ref.copies:
+            fn(*args)
+        self.ghost_bytes += ref.nbytes
+        self.full_ghost_bytes += ref.full_nbytes
+        self.times.add("pack", w0, c0)
+        return ref.reqs
+
+    def _prepare(self, ps: ParticleSet, plan: _GhostPlan, key: tuple) -> "_Refresh":
+        """The persistent sends and receives of these properties and the packing calls, made
+        once per build (and again if a property array was reallocated: a receive is bound
+        to its memory)."""
+        old = plan.requests.pop(key, None)
+        if old is not None:
+            for q in old.reqs:
+                q.Free()
+        if ps.n_local != plan.n:
+            raise RuntimeError(f"set {ps.name!r}: owned particles changed without a rebuild")
         send_names = []
-        for nm in names:
+        for nm in key:
             if nm == "id":
                 continue  # ids of ghosts never change between builds
             if nm != "pos" and nm not in ps.ghosted:
                 raise KeyError(f"property {nm!r} of set {ps.name!r} is not ghosted")
             send_names.append(nm)
-        if not send_names:
-            return
-        ncols = sum(c for _, c in _columns(ps, send_names))
-        rows = _pack(ps, send_names, plan.slots, plan.shift if "pos" in send_names else None)
-        recv, _ = _alltoallv(self.comm, [rows], ncols, (plan.scount, plan.rcount))
-        self._account(ps, send_names, int(plan.scount.sum()))
-        n = ps.n_local
-        k = recv.shape[0]
-        for nm, v in _unpack(ps, send_names, recv).items():
-            ps.arrays[nm][n:n + k] = v
+        all_names = ["pos", "id", *sorted(ps.ghosted)]
+        ref = _Refresh(send_names, [ps.arrays[nm] for nm in send_names])
+        n = plan.n
+        k = plan.self_slots.size
+        for nm, arr in zip(send_names, ref.bound):
+            rows = arr if arr.ndim == 2 else arr.reshape(-1, 1)
+            tag = plan.tag + all_names.index(nm)
+            buf = np.empty((plan.send_slots.size, rows.shape[1]), dtype=rows.dtype)
+            if nm == "pos":
+                if buf.shape[0]:
+                    ref.packs.append((_pack_shifted, (rows, plan.send_slots, plan.send_shift, buf)))
+                if k:
+                    ref.copies.append((_pack_shifted, (rows, plan.self_slots, plan.self_shift,
+                                                       rows[plan.self_dst:plan.self_dst + k])))
+            else:
+                if buf.shape[0]:
+                    ref.packs.append((_pack_rows, (rows, plan.send_slots, buf)))
+                if k:
+                    ref.copies.append((_pack_rows, (rows, plan.self_slots,
+                                                    rows[plan.self_dst:plan.self_dst + k])))
+            for p_i, r in enumerate(plan.peers):
+                if plan.rcount[r]:
+                    at = n + int(plan.recv_off[r])
+                    ref.reqs.append(self.comm.Recv_init(rows[at:at + int(plan.rcount[r])],
+                                                        source=r, tag=tag))
+                if plan.scount[r]:
+                    ref.reqs.append(self.comm.Send_init(
+                        buf[plan.send_off[p_i]:plan.send_off[p_i + 1]], dest=r, tag=tag))
+        rows_sent = int(plan.scount.sum())
+        ref.nbytes = rows_sent * 8 * sum(c for _, c in _columns(ps, send_names))
+        ref.full_nbytes = rows_sent * 8 * sum(c for _, c in _columns(ps, ["pos", "id", *ps.props]))
+        plan.requests[key] = ref
+        return ref
+
+    def free(self) -> None:
+        """Release the persistent requests and complete a check's reduction still in flight
+        (before MPI is finalised; every rank that exits normally does the same)."""
+        pending = self.pending_check
+        if pending is not None and pending.request is not None:
+            pending.request.Wait()
+            pending.request = None
+        for plan in self.plans.values():
+            plan.free()
+        for ref in self.grid_refresh.values():
+            for q in ref.reqs:
+                q.Free()
+        self.grid_refresh.clear()
 
     def update_grid(self, ps: ParticleSet, arrays: dict[str, np.ndarray]) -> None:
         """Refresh the two halo rows of a slab-decomposed grid set in ``arrays`` (property
         name -> the array a kernel reads: the set's own or an rk stage buffer laid out like
         it): my first row goes to the rank below (its row after), my last row to the rank
-        above (its row before)."""
+        above (its row before). Rows are contiguous, so they travel straight from and into
+        the arrays, by persistent requests made once per set of arrays (an rk4 step cycles
+        through three)."""
+        w0, c0 = _time.perf_counter(), _time.process_time()
+        key = (ps.name, tuple((nm, id(a)) for nm, a in arrays.items()))
+        ref = self.grid_refresh.get(key)
+        if ref is None or ref.n != ps.n_local or \
+                any(arrays[nm] is not a for nm, a in zip(ref.names, ref.bound)):
+            ref = self._prepare_grid(ps, arrays, key)
+        if ref.reqs:
+            _MPI().Prequest.Startall(ref.reqs)
+            _waitall(ref.reqs)
+        ps.n_ghost = 2 * ref.ny
+        self.ghost_bytes += ref.nbytes
+        self.full_ghost_bytes += ref.full_nbytes
+        self.times.add("wait_halo", w0, c0)
+
+    def _prepare_grid(self, ps: ParticleSet, arrays: dict, key) -> "_Refresh":
+        old = self.grid_refresh.pop(key, None)
+        if old is not None:
+            for q in old.reqs:
+                q.Free()
         lo_nb, hi_nb, ny = self.grid_halo[ps.name]
         names = sorted(nm for nm in arrays if nm not in ("id", "pos"))  # points never move
-        if not names:
-            return
+        ref = _Refresh(names, [arrays[nm] for nm in names])
+        ref.n, ref.ny = ps.n_local, ny
         n = ps.n_local
-        cols = [np.asarray(arrays[nm]) for nm in names]
-        first = np.stack([c[:ny].astype(np.float64) for c in cols], axis=1)
-        last = np.stack([c[n - ny:n].astype(np.float64) for c in cols], axis=1)
-        after = np.empty_like(first)
-        before = np.empty_like(last)
-        self.comm.Sendrecv(first, dest=lo_nb, sendtag=11, recvbuf=after, source=hi_nb, recvtag=11)
-        self.comm.Sendrecv(last, dest=hi_nb, sendtag=12, recvbuf=before, source=lo_nb, recvtag=12)
-        ps.n_ghost = 2 * ny
-        for k, c in enumerate(cols):
-            c[n:n + ny] = after[:, k]
-            c[n + ny:n + 2 * ny] = before[:, k]
-        self._account(ps, names, 2 * ny)
+        for k, (nm, c) in enumerate(zip(names, ref.bound)):
+            if not c.flags.c_contiguous:
+                raise ValueError(f"grid halo of {nm!r}: expected a C-contiguous array")
+            ref.reqs += [self.comm.Recv_init(c[n:n + ny], source=hi_nb, tag=20 + 2 * k),
+                         self.comm.Recv_init(c[n + ny:n + 2 * ny], source=lo_nb, tag=21 + 2 * k),
+                         self.comm.Send_init(c[:ny], dest=lo_nb, tag=20 + 2 * k),
+                         self.comm.Send_init(c[n - ny:n], dest=hi_nb, tag=21 + 2 * k)]
+        rows = 2 * ny
+        ref.nbytes = rows * 8 * sum(c for _, c in _columns(ps, names))
+        ref.full_nbytes = rows * 8 * sum(c for _, c in _columns(ps, ["pos", "id", *ps.props]))
+        self.grid_refresh[key] = ref
+        return ref
 
     def _account(self, ps: ParticleSet, names, rows: int) -> None:
         self.ghost_bytes += rows * 8 * sum(c for _, c in _columns(ps, names))
@@ -406,6 +740,13 @@ class MPIExchange:
     def migrate(self, scene, tables: dict) -> dict:
         """Send owned particles (and their contact rows) to the owners of their positions;
         re-decompose once when the imbalance exceeds the threshold. Returns the tables."""
+        w0, c0 = _time.perf_counter(), _time.process_time()
+        try:
+            return self._migrate(scene, tables)
+        finally:
+            self.times.add("migrate", w0, c0)
+
+    def _migrate(self, scene, tables: dict) -> dict:
         tables = self._migrate_once(scene, tables)
         self.imbalance = self.measure_imbalance(scene)
         if self.imbalance > self.threshold:
@@ -758,7 +1099,7 @@ def go_parallel(sim, comm, threshold: float | None = None) -> MPIExchange:
     else:
         mobile = [ps for ps in scene.sets.values() if not ps.immobile] or list(scene.sets.values())
         pts = np.concatenate([ps.arrays["pos"][:ps.n_local] for ps in mobile])
-        decomp = Decomposition.from_points(scene.domain, size, pts)
+        decomp = Decomposition.least_loaded(scene.domain, size, pts, scene.margin)
     ex = MPIExchange(scene.domain, comm, decomp, threshold)
     tables = {name: cs.export(scene.sets) for name, cs in scene.contacts.items()}
     rank = comm.Get_rank()
@@ -861,11 +1202,22 @@ def _abort_on_uncaught_exception(comm) -> None:
     sys.excepthook = hook
 
 
-# ---------------------------------------------------------------------- collective check
-def check_finite_collective(sim) -> None:
-    """Every rank looks at its own particles; if any found a non-finite value, all ranks
-    raise the same ``NonFiniteError`` (the hit with the smallest particle id)."""
-    MPI = _MPI()
+# ---------------------------------------------------------------------- the step's reduction
+class _PendingCheck:
+    """A non-finite check whose verdict travels with the next step's reduction, or (grid
+    scenes) in its own nonblocking reduction (``request``, result in ``out[1]``)."""
+
+    def __init__(self, hit, step: int, time: float):
+        self.hit = hit      # (particle id, set, property, component, value) or None
+        self.step = step
+        self.time = time
+        self.request = None
+        self.buf = None     # the send buffer, kept alive while the reduction is in flight
+        self.out = None
+
+
+def _local_nonfinite(sim):
+    """This rank's non-finite value with the smallest particle id, or None."""
     hit = None
     names = sim.state
     for ps in sim.scene.sets.values():
@@ -877,11 +1229,119 @@ def check_finite_collective(sim) -> None:
             cand = (int(ps.arrays["id"][slot]), ps.name, prop, comp, value)
             if hit is None or cand[0] < hit[0]:
                 hit = cand
-    if not sim.comm.allreduce(hit is not None, op=MPI.LOR):
-        return
-    hits = [h for h in sim.comm.allgather(hit) if h is not None]
+    return hit
+
+
+def _raise_nonfinite(comm, pending: _PendingCheck) -> None:
+    """Collective, once some rank found a non-finite value: every rank raises the same
+    ``NonFiniteError`` (the hit with the smallest particle id)."""
+    hits = [h for h in comm.allgather(pending.hit) if h is not None]
     pid, set_name, prop, comp, value = min(hits, key=lambda h: h[0])
-    raise NonFiniteError(sim.step, set_name, pid, prop, comp, value, sim.time)
+    raise NonFiniteError(pending.step, set_name, pid, prop, comp, value, pending.time)
+
+
+def _flags(ex):
+    if getattr(ex, "_flag_buf", None) is None:
+        ex._flag_buf = np.zeros(2)
+        ex._flag_out = np.zeros(2)
+    return ex._flag_buf, ex._flag_out
+
+
+def check_finite_collective(sim) -> None:
+    """``SimulationBase.check`` under MPI. Each rank looks at its own particles; the
+    verdict (did any rank find a NaN/Inf?) is not waited for here. In a scene with
+    neighbour lists it travels in the next step's one reduction (``sync_parallel``); in a
+    scene without (grids) a nonblocking ``Iallreduce`` starts here and is completed by the
+    next check, while the step in between runs. Either way a non-finite value on any rank
+    stops all ranks one step later at most, with the message of the step that found it,
+    and a pending verdict is settled before any CSV row, frame or snapshot is written and
+    at the end of ``run`` (``settle_checks``), so no output holds a non-finite state."""
+    ex = sim.scene.exchange
+    settle_checks(sim)  # the previous step's verdict, when no _sync carried it
+    # as on one rank (the generated check): a step whose fused update kernel counted only
+    # finite stored values needs no scan of this rank's particles; the verdict still travels
+    swept = sim.flags.get("swept_finite") == (sim.step - 1, 1)
+    pending = _PendingCheck(None if swept else _local_nonfinite(sim), sim.step, sim.time)
+    if not sim.scene.lists:
+        buf = np.array([0.0, 1.0 if pending.hit is not None else 0.0])
+        pending.out = np.zeros(2)
+        pending.request = sim.comm.Iallreduce(buf, pending.out, op=_MPI().MAX)
+        pending.buf = buf
+    ex.pending_check = pending
+
+
+def _verdict(sim, pending: _PendingCheck, kind: str) -> bool:
+    """Whether any rank's pending check found a non-finite value (collective)."""
+    ex = sim.scene.exchange
+    w0, c0 = _time.perf_counter(), _time.process_time()
+    if pending.request is not None:
+        _waitall([pending.request])
+        found = bool(pending.out[1])
+    else:
+        buf, out = _flags(ex)
+        buf[0] = 0.0
+        buf[1] = 1.0 if pending.hit is not None else 0.0
+        sim.comm.Allreduce(buf, out, op=_MPI().MAX)
+        found = bool(out[1])
+    times = getattr(ex, "times", None)
+    if times is not None:
+        times.add(kind, w0, c0)
+    return found
+
+
+def settle_checks(sim) -> None:
+    """Finish a deferred non-finite check now (collective): raise on every rank if any rank
+    found a non-finite value. A no-op when none is pending."""
+    ex = sim.scene.exchange
+    pending = getattr(ex, "pending_check", None)
+    if pending is None:
+        return
+    ex.pending_check = None
+    if _verdict(sim, pending, "wait_check"):
+        _raise_nonfinite(sim.comm, pending)
+
+
+def sync_parallel(sim) -> bool:
+    """``SimulationBase._sync`` under MPI, with one reduction per step: this rank's rebuild
+    flag and the verdict of the last non-finite check travel in one small ``Iallreduce``,
+    which runs while the ghost refresh (started speculatively, point to point) is in
+    flight; both are waited for together. If any rank needs a rebuild the refreshed ghosts
+    are discarded and every rank rebuilds. Returns whether it rebuilt."""
+    sc = sim.scene
+    if not sc.is_setup:
+        sc.setup()
+        return True
+    ex = sc.exchange
+    pending = getattr(ex, "pending_check", None)
+    if pending is not None and pending.request is not None:
+        settle_checks(sim)  # one with its own reduction in flight (not made by a list scene)
+    local = sc.needs_rebuild(reduce=False)
+    reqs = []
+    names = ex.sync_names
+    for ps in sc.sets.values():
+        if not ps.immobile:
+            key = names.get(ps.name)
+            if key is None:
+                key = names[ps.name] = ("pos",) + tuple(sorted(ps.ghosted))
+            reqs += ex.start_update(ps, key)
+    pending = ex.pending_check
+    ex.pending_check = None
+    buf, out = _flags(ex)
+    buf[0] = 1.0 if local else 0.0
+    buf[1] = 1.0 if pending is not None and pending.hit is not None else 0.0
+    w0, c0 = _time.perf_counter(), _time.process_time()
+    MPI = _MPI()
+    reqs.append(sim.comm.Iallreduce(buf, out, op=MPI.MAX))
+    _waitall(reqs)
+    ex.times.add("wait_step", w0, c0)
+    if out[1]:
+        _raise_nonfinite(sim.comm, pending)
+    if out[0]:
+        w0, c0 = _time.perf_counter(), _time.process_time()
+        sc.rebuild()
+        ex.times.add("rebuild_total", w0, c0)
+        return True
+    return False
 
 
 # ---------------------------------------------------------------------- output
@@ -940,6 +1400,7 @@ def pvtu_text(pieces: list[str], data: dict[str, np.ndarray], dim: int) -> str:
 
 def write_frame(sim, name: str, set_name: str, props) -> None:
     """``SimulationBase._frame`` under MPI: the parallel frame plus the balance report."""
+    settle_checks(sim)  # never write a frame of a state a check found non-finite
     report_balance(sim)
     if sim.out_dir is None:
         return
@@ -975,6 +1436,7 @@ def local_snapshot(sim, path, set_name: str, prop) -> Path | None:
 
     from .output import write_png
 
+    settle_checks(sim)
     ps = sim.scene.sets[set_name]
     n = ps.n_local
     mine = (ps.arrays["pos"][:n].copy(), ps.arrays["id"][:n].copy(),

@@ -81,6 +81,13 @@ def main():
         assert not scene.needs_rebuild()
     scene.update_ghosts("p", ("pos", "q"))
     check(gather_pos(), "after update")
+    # the refresh's persistent receives are bound to the arrays' memory: after the arrays
+    # are reallocated (a set that grows) a refresh must write into the new arrays
+    assert ps.reserve(ps.capacity + 64)
+    ps.arrays["pos"][:ps.n_local] -= 0.5 * step
+    ps.arrays["q"][ps.n_local:ps.n_total] = -1.0  # stale ghost values the refresh must replace
+    scene.update_ghosts("p", ("pos", "q"))
+    check(gather_pos(), "after update into reallocated arrays")
     # a large move: the rebuild migrates particles, and the lists are right again
     ps.arrays["pos"][:ps.n_local] += np.array([1.3, -0.7, 0.4])
     assert scene.needs_rebuild()

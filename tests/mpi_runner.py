@@ -153,6 +153,8 @@ def main(argv=None) -> int:
     if a.pidfile:
         Path(f"{a.pidfile}.{rank}").write_text(str(os.getpid()))
     error = ""
+    times = getattr(sim.scene.exchange, "times", None)
+    times0 = times.as_dict() if times is not None else {"wall": {}, "cpu": {}}
     t0 = time.perf_counter()
     c0 = time.process_time()
     try:
@@ -171,6 +173,10 @@ def main(argv=None) -> int:
                     raise RuntimeError(f"deliberate failure on rank {rank} only")
                 sim.step_once()
                 record()
+            if sim.parallel:
+                from ppme_runtime.mpi import settle_checks
+
+                settle_checks(sim)  # the last step's check (deferred under MPI), as run() does
     except FloatingPointError as e:  # NonFiniteError: the same on every rank
         error = str(e)
     wall = time.perf_counter() - t0
@@ -185,6 +191,12 @@ def main(argv=None) -> int:
                                                   "contacts_migrated", "rebalances")}
     stats["rebuilds"] = sim.scene.rebuilds
     stats["cpu"] = cpu
+    stats["wall"] = wall
+    # seconds inside MPI calls and packing, per kind, during the steps (the bench's comm /
+    # compute split)
+    times1 = times.as_dict() if times is not None else {"wall": {}, "cpu": {}}
+    stats["comm"] = {clock: {k: v - times0[clock].get(k, 0.0) for k, v in times1[clock].items()}
+                     for clock in ("wall", "cpu")}
     # grid sets: the halo traffic of the stencils (one field per exchange)
     from ppme_runtime.mpi import MPIGridStencil
 

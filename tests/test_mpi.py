@@ -242,16 +242,21 @@ def test_grid_stencil_blocks_match_the_whole_grid(ranks, boundaries, shape, work
 
 
 @needs_mpi
-def test_nonfinite_on_one_rank_stops_all_ranks_with_the_same_message(work):
-    out = work / "nan.npz"
-    p = subprocess.run([MPIEXEC, "-n", "2", sys.executable, str(RUNNER), "lennard_jones",
+@pytest.mark.parametrize("scene,when,set_name", [
+    ("lennard_jones", "t = 0.025", "atoms"),  # the verdict rides on the next step's _sync
+    ("gray_scott", "t = 5", "c"),             # no lists: its own nonblocking reduction
+])
+def test_nonfinite_on_one_rank_stops_all_ranks_with_the_same_message(work, scene, when,
+                                                                      set_name):
+    out = work / f"nan_{scene}.npz"
+    p = subprocess.run([MPIEXEC, "-n", "2", sys.executable, str(RUNNER), scene,
                         "--steps", "20", "--nan-at", "5", "--nan-rank", "1", "--out", str(out)],
                        capture_output=True, text=True, timeout=120, env=_env(), cwd=work)
     assert p.returncode == 0, p.stdout + p.stderr
     msgs = [Path(f"{out}.err.{r}").read_text() for r in (0, 1)]
     assert msgs[0] == msgs[1]
-    assert msgs[0].startswith("non-finite value at step 5 (t = 0.025): particle id ")
-    assert "of set 'atoms'" in msgs[0]
+    assert msgs[0].startswith(f"non-finite value at step 5 ({when}): particle id ")
+    assert f"of set '{set_name}'" in msgs[0]
 
 
 @needs_mpi
@@ -378,3 +383,48 @@ def test_decomposition_owner_matches_its_boxes():
     # outer sides of non-periodic axes are unbounded, periodic ones end at the domain
     lo, hi = dec.box(0)
     assert lo[0] == 0.0 and lo[1] == -np.inf and hi[2] == np.inf
+
+
+@needs_mpi
+def test_split_axis_is_chosen_by_particle_counts(tmp_path):
+    """A dense stripe across the longest axis: cutting that axis (the length rule) would put
+    the stripe in both ranks' ghost layers; ``least_loaded`` cuts the other axis. The
+    per-rank counts of owned particles plus ghosts are checked against a brute-force count
+    over the periodic images. (A subprocess: MPI.Compute_dims initialises MPI.)"""
+    code = r'''
+import itertools
+import numpy as np
+from ppme_runtime import Domain
+from ppme_runtime.mpi import Decomposition
+dom = Domain([0, 0], [10, 6], ("wall", "periodic"))
+rng = np.random.default_rng(5)
+pts = np.concatenate([rng.uniform([0, 0], [10, 6], (600, 2)),
+                      rng.uniform([4.8, 0], [5.2, 6], (600, 2))])  # the stripe at x = 5
+margin = 0.5
+by_length = Decomposition.from_points(dom, 2, pts)
+chosen = Decomposition.least_loaded(dom, 2, pts, margin)
+
+def brute(dec):
+    out = []
+    for r in range(2):
+        lo, hi = dec.box(r)
+        n = 0
+        for p in pts:
+            for dy in (-6.0, 0.0, 6.0):
+                q = p + np.array([0.0, dy])
+                n += bool(np.all(q >= lo - margin) and np.all(q < hi + margin))
+        out.append(n)
+    return out
+
+for dec in (by_length, chosen):
+    assert dec.particles_with_ghosts(pts, margin).tolist() == brute(dec), dec
+import json
+print(json.dumps([by_length.dims, chosen.dims, max(brute(by_length)), max(brute(chosen))]))
+'''
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, env=_env(), cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    len_dims, chosen_dims, len_load, chosen_load = json.loads(p.stdout)
+    assert len_dims == [2, 1]      # the longest axis, x, through the stripe
+    assert chosen_dims == [1, 2]   # the counts say: cut y
+    assert chosen_load < 0.8 * len_load
