@@ -349,10 +349,10 @@ def bench_gs(n_grid, steps, np_steps):
     n = n_grid * n_grid
     sim = gray_scott.GrayScott(scene)
     sim.step()
-    ours = rate(sim.step, n, steps)
+    ours = max(rate(sim.step, n, max(steps // 3, 1)) for _ in range(3))  # best of 3 windows
     ref = NumpyGS(make())
     ref.step()
-    theirs = rate(ref.step, n, np_steps)
+    theirs = max(rate(ref.step, n, np_steps) for _ in range(3))  # best of 3, like ppme's
 
     def mem():
         s = make()
@@ -494,6 +494,11 @@ def bench_generated(scene: str, steps: int, quick: bool) -> dict:
         src = src.replace("1.25 [m]", "2.5 [m]")
     if scene == "lj" and quick:
         src = src.replace("[0, 20 a] x [0, 20 a] x [0, 20 a]", "[0, 5 a] x [0, 5 a] x [0, 5 a]")
+    if scene == "dem" and not quick:
+        # 12 layers: 10,800 grains (the issue's >= 10,000), the block the LAMMPS run uses
+        grains = "box([0.12, 4.32] x [0.06, 2.94] x [0.12, 1.32] [m], 2 R)"
+        assert grains in src, "the avalanche's grain block changed: update the benchmark"
+        src = src.replace(grains, grains.replace("1.32", "1.44"))
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -504,12 +509,30 @@ def bench_generated(scene: str, steps: int, quick: bool) -> dict:
     sim = load_module(module_src, f"bench_{scene}").Simulation()
     sim.run(3)  # compile every kernel
     n = sum(ps.n_local for ps in sim.scene.sets.values() if not ps.immobile)
-    t0 = cpu()
-    for _ in range(steps):
-        sim.step_once()
-    dt = cpu() - t0
-    return {"scene": scene, "n": n, "rate": n * steps / dt, "steps": steps,
-            "half": any(nl.half for nl in sim.scene.lists.values())}
+    # particle scenes: the best of 3 consecutive windows (the machine is shared; a window
+    # of LJ holds ~40 list rebuilds, so each one pays its share of them)
+    rates = []
+    r0 = sim.scene.rebuilds
+    # gs: the numpy version from the same state, timed over the same steps as the first
+    # window: once V's front spreads (step ~70 at 512²) values below 1e-154 make V² and
+    # U V² subnormal, and both versions slow down (numpy ~1.4x, the sweep ~2x), so a
+    # ratio between different steps would compare different arithmetic
+    same = NumpyGS(sim.scene) if scene == "gs" else None
+    for w in range({"lj": 3, "dem": 3, "gs": 5}.get(scene, 1)):  # gs: a step is ~3 ms
+        t0 = cpu()
+        for _ in range(steps):
+            sim.step_once()
+        rates.append(n * steps / (cpu() - t0))
+        if same is not None and w == 0:
+            t0 = cpu()
+            for _ in range(steps):
+                same.step()
+            same_steps = dict(numpy_rate=n * steps / (cpu() - t0), ours_rate=rates[0],
+                              max_dU=float(np.abs(sim.scene["c"].local("U") - same.U.reshape(-1)).max()))
+    every = len(rates) * steps / max(sim.scene.rebuilds - r0, 1)
+    return {"scene": scene, "n": n, "rate": max(rates), "steps": steps,
+            "half": any(nl.half for nl in sim.scene.lists.values()), "rebuild_every": every,
+            "same_steps": same_steps if same is not None else None}
 
 
 def validate() -> None:
@@ -580,8 +603,13 @@ def main(argv=None):
             {"lj": "lennard", "dem": "dem", "gs": "gray"}[name])), None)
         vs = f", {g['rate'] / ref['ours']:.2f}x the reference kernels, " \
              f"{g['rate'] / ref['numpy']:.1f}x numpy" if ref else ""
-        print(f"  {name:4s} {g['n']:>8,} particles  {g['rate']:.3e} particle-steps/s{vs}"
-              f"{' (half lists)' if g['half'] else ''}")
+        lists = f" (half lists, a rebuild per {g['rebuild_every']:.1f} steps)" if g["half"] else ""
+        print(f"  {name:4s} {g['n']:>8,} particles  {g['rate']:.3e} particle-steps/s{vs}{lists}")
+        if g["same_steps"]:
+            m = g["same_steps"]
+            print(f"       same steps (3..{3 + g['steps']}) as numpy, from the same state: "
+                  f"{m['ours_rate'] / m['numpy_rate']:.1f}x numpy ({m['ours_rate']:.3e} vs "
+                  f"{m['numpy_rate']:.3e}), max |ΔU| = {m['max_dU']:.1e}")
     if a.lammps:
         for line in bench_lammps(5 if q else 20, 50 if q else 500, 3 if q else 12, 50 if q else 1000):
             print(line)
