@@ -39,6 +39,25 @@ class Span:
 
 NOSPAN = Span(0, 0, 0, 0)
 
+
+class _SpanDraft:
+    __slots__ = Span.__slots__
+
+
+def new_span(line: int, col: int, end_line: int, end_col: int) -> Span:
+    """``Span(line, col, end_line, end_col)`` for the hot paths (the parser makes a span per
+    node, resolve one per local, call and p.U): the frozen dataclass's ``__init__`` sets
+    each field through ``object.__setattr__`` and costs more than the rest of building a
+    node. A plain slotted object of the same layout is filled and then becomes a Span
+    (CPython allows the class change between identical slot layouts)."""
+    sp = object.__new__(_SpanDraft)
+    sp.line = line
+    sp.col = col
+    sp.end_line = end_line
+    sp.end_col = end_col
+    sp.__class__ = Span
+    return sp
+
 # the content fields of each node class, looked up once (passes walk the tree a lot)
 _CHILD_FIELDS: dict[type, tuple[str, ...]] = {}
 

@@ -536,30 +536,7 @@ class SourceIndex:
 _WORDS: dict[str, re.Pattern] = {}
 
 
-def _span_maker():
-    """A constructor of ``ir.Span`` for the hot paths: the frozen dataclass's ``__init__``
-    sets each field through ``object.__setattr__`` and costs about twice as much as
-    filling its four slots directly (resolve makes a span per local, call and p.U). Only
-    for the Span this was written against: four slots, no __post_init__."""
-    Span = ir.Span
-    names = ("line", "col", "end_line", "end_col")
-    if getattr(Span, "__slots__", None) != names or hasattr(Span, "__post_init__"):
-        return Span
-    new = object.__new__
-    set_line, set_col, set_end_line, set_end_col = (getattr(Span, n).__set__ for n in names)
-
-    def make(line: int, col: int, end_line: int, end_col: int) -> ir.Span:
-        span = new(Span)
-        set_line(span, line)
-        set_col(span, col)
-        set_end_line(span, end_line)
-        set_end_col(span, end_col)
-        return span
-
-    return make
-
-
-_make_span = _span_maker()
+_make_span = ir.new_span
 
 
 def _word(w: str) -> re.Pattern:

@@ -79,60 +79,7 @@ def _misplaced_prefix(op: str, ops) -> str:
 _REDUCTIONS = ("sum", "mean", "min", "max")
 
 
-def _span_factory():
-    """A faster ``ir.Span(line, col, end_line, end_col)``: the frozen dataclass's
-    ``__init__`` costs more than the rest of building a node, and the parser makes one
-    span per node. The span is built as a plain slotted object of the same layout
-    (plain attribute stores are the cheapest) and then becomes a ``Span`` (CPython
-    allows the class change only between identical layouts). Falls back to writing the
-    slots through their descriptors, then to the constructor, if Span changes shape
-    (checked here, on an example)."""
-    cls = ir.Span
-    new = object.__new__
-    want = cls(1, 2, 3, 4)
-
-    def same(sp) -> bool:
-        return type(sp) is cls and sp == want and hash(sp) == hash(want) and repr(sp) == repr(want)
-
-    try:
-        class _Draft:
-            __slots__ = tuple(cls.__slots__)
-
-        def make(line, col, end_line, end_col):
-            sp = new(_Draft)
-            sp.line = line
-            sp.col = col
-            sp.end_line = end_line
-            sp.end_col = end_col
-            sp.__class__ = cls
-            return sp
-
-        if tuple(cls.__slots__) == ("line", "col", "end_line", "end_col") and same(make(1, 2, 3, 4)):
-            return make
-    except Exception:  # pragma: no cover - another layout: the next way
-        pass
-    try:
-        slots = cls.__dict__
-        set_line, set_col, set_end_line, set_end_col = (
-            slots[f].__set__ for f in ("line", "col", "end_line", "end_col")
-        )
-
-        def make_via_slots(line, col, end_line, end_col):  # pragma: no cover - see above
-            sp = new(cls)
-            set_line(sp, line)
-            set_col(sp, col)
-            set_end_line(sp, end_line)
-            set_end_col(sp, end_col)
-            return sp
-
-        if same(make_via_slots(1, 2, 3, 4)):  # pragma: no cover
-            return make_via_slots
-    except Exception:  # pragma: no cover - a different Span: use it as it is
-        pass
-    return ir.Span  # pragma: no cover
-
-
-_mkspan = _span_factory()
+_mkspan = ir.new_span
 
 
 def _node_factory(cls):
