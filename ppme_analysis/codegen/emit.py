@@ -952,12 +952,7 @@ class ModuleGen:
                     em.lines.add(f"_r2_{key} {'+' if a else ''}= (_x{a}_{key} - {pj}[j, {a}]) ** 2")
                 em.lines.add(f"_in_{key} = _r2_{key} < {cut2}")
                 for c in contacts:
-                    arr = em.args.add(f"C_{ascii_name(c.name)}_{key}",
-                                      f"self.scene.contacts[{c.name!r}].values[({outer.set!r}, {t!r})]")
-                    touch = em.args.add(f"T_{ascii_name(c.name)}_{key}",
-                                        f"self.scene.contacts[{c.name!r}].touch[({outer.set!r}, {t!r})]")
-                    init = em.args.add(f"I_{ascii_name(c.name)}",
-                                       f"self.scene.contacts[{c.name!r}].init")
+                    arr, touch, init = self._contact_args(em, c, outer.set, t, key)
                     # a contact ends beyond the cut-off: back to init (an entry that is not
                     # touching already holds init, so only an ending contact is written)
                     em.lines.add(f"if {touch}[k_{key}] and not _in_{key}:")
@@ -981,6 +976,15 @@ class ModuleGen:
                     em.contacts[c.name] = (arr, f"k_{key}")
                 self._pair_body(em, s, outer, t, nl)
                 em.contacts = saved_contacts
+
+    def _contact_args(self, em: ExprEmitter, c, source: str, target: str, key: str):
+        """The kernel arguments of one contact state on a (source, target) block: its
+        values, its touching flags (per list entry) and its initial value."""
+        name = ascii_name(c.name)
+        where = f"[({source!r}, {target!r})]"
+        return (em.args.add(f"C_{name}_{key}", f"self.scene.contacts[{c.name!r}].values{where}"),
+                em.args.add(f"T_{name}_{key}", f"self.scene.contacts[{c.name!r}].touch{where}"),
+                em.args.add(f"I_{name}", f"self.scene.contacts[{c.name!r}].init"))
 
     def _pair_body(self, em: ExprEmitter, s: ir.Foreach, outer: Binding, t: str,
                    nl: ir.Neighbours) -> None:
@@ -1083,12 +1087,7 @@ class ModuleGen:
             em.lines.add(f"if {d2} >= {cut2}:")
             with em.lines.indent():
                 for c in contacts:
-                    arr = em.args.add(f"C_{ascii_name(c.name)}_{key}",
-                                      f"self.scene.contacts[{c.name!r}].values[({outer.set!r}, {t!r})]")
-                    touch = em.args.add(f"T_{ascii_name(c.name)}_{key}",
-                                        f"self.scene.contacts[{c.name!r}].touch[({outer.set!r}, {t!r})]")
-                    init = em.args.add(f"I_{ascii_name(c.name)}",
-                                       f"self.scene.contacts[{c.name!r}].init")
+                    arr, touch, init = self._contact_args(em, c, outer.set, t, key)
                     em.lines.add(f"{touch}[k_{key}] = 0  # the contact ends")
                     for a in range(self.contact_components[c.name]):
                         em.lines.add(f"{arr}[k_{key}, {a}] = {init}[{a}]")
