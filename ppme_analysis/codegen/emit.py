@@ -1067,9 +1067,14 @@ class ModuleGen:
         if not sweep:
             driver.lines.add(k.call())
             return
-        self.sweeps.append((s.set, tuple(eq.target for eq, _, _ in items)))
-        D = driver.lines
-        D.add(f"_nonfinite = {k.call()}")
+        self.counted_update(driver.lines, s.set, [eq.target for eq, _, _ in items], k.call())
+
+    def counted_update(self, D: Lines, set_name: str, props, call: str) -> None:
+        """Call a kernel that updates ``props`` of a set and returns how many non-finite
+        values it stored; record a clean call for this step, so that ``check()`` can skip
+        its pass over the state (see _check_method)."""
+        self.sweeps.append((set_name, tuple(props)))
+        D.add(f"_nonfinite = {call}")
         D.add("_swept = self.flags.get('swept_finite', (-1, 0))")
         D.add("self.flags['swept_finite'] = (self.step, (_swept[1] if _swept[0] == self.step else 0) "
               "+ (_nonfinite == 0))")
@@ -1743,15 +1748,10 @@ class ModuleGen:
                     L.add(f"{copy}({M[p]}, r, WS, {ws(p, '4')})")
         sweep_call = k.call()
         D = driver.lines
-        self.sweeps.append((s.set, tuple(state)))
         D.add(f"if not self.parallel and S[{s.set!r}].grid_shape[0] >= 4:")
         with D.indent():
             D.add("# one pass over the rows: each stage a few rows behind the one before")
-            # the sweep counts the non-finite values it stored: see _check_method
-            D.add(f"_nonfinite = {sweep_call}")
-            D.add("_swept = self.flags.get('swept_finite', (-1, 0))")
-            D.add("self.flags['swept_finite'] = (self.step, (_swept[1] if _swept[0] == self.step else 0) "
-                  "+ (_nonfinite == 0))")
+            self.counted_update(D, s.set, state, sweep_call)
 
     def _verlet(self, driver: ExprEmitter, s: ir.Integrate, stmts, eqs) -> None:
         drift = [eq for eq in eqs if eq.target == "pos"]
