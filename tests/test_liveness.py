@@ -13,40 +13,15 @@ import pytest
 from ppme_analysis.passes.liveness import LivenessFacts
 from ppme_analysis.pipeline import check
 
+from . import support
+from .support import apply_fix, line_of, lint
+
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
 
 
-def lint(src: str):
-    return check(textwrap.dedent(src), stop_after="liveness")
-
-
 def found(ctx, family="L"):
-    return sorted((d.span.line, d.code) for d in ctx.diagnostics if d.code.startswith(family))
-
-
-def line_of(src: str, needle: str) -> int:
-    for i, line in enumerate(textwrap.dedent(src).split("\n"), start=1):
-        if needle in line:
-            return i
-    raise AssertionError(needle)
-
-
-def apply_fix(src: str, fix) -> str:
-    """Apply a fix's edits (1-based lines and columns, end exclusive) to the text."""
-    lines = src.split("\n")
-    starts = [0]
-    for line in lines:
-        starts.append(starts[-1] + len(line) + 1)
-
-    def offset(line, col):
-        return starts[line - 1] + col - 1
-
-    out = src
-    for e in sorted(fix.edits, key=lambda e: (e.span.line, e.span.col), reverse=True):
-        a, b = offset(e.span.line, e.span.col), offset(e.span.end_line, e.span.end_col)
-        out = out[:a] + e.new_text + out[b:]
-    return out
+    return support.found(ctx, family)
 
 
 def scene(name):

@@ -13,24 +13,15 @@ from ppme_analysis import ir
 from ppme_analysis.passes.operators import HOIST_MIN_COST, OperatorFacts
 from ppme_analysis.pipeline import check
 
+from . import support
+from .support import line_of, lint
+
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
 
 
-def lint(src: str):
-    return check(textwrap.dedent(src), stop_after="liveness")
-
-
 def found(ctx, family="O"):
-    return sorted((d.span.line, d.code) for d in ctx.diagnostics if d.code.startswith(family))
-
-
-def line_of(src: str, needle: str) -> int:
-    """1-based line of the first line containing needle (in the dedented source)."""
-    for i, line in enumerate(textwrap.dedent(src).split("\n"), start=1):
-        if needle in line:
-            return i
-    raise AssertionError(needle)
+    return support.found(ctx, family)
 
 
 # A small reaction-diffusion scene; BODY is the integrator block's content.

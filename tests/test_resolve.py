@@ -15,7 +15,8 @@ import pytest
 
 from ppme_analysis import ir
 from ppme_analysis import symbols as S
-from ppme_analysis.pipeline import check
+
+from .support import position_of as at, typed as run, typed_codes as codes, typed_findings as findings
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -38,29 +39,6 @@ contact ut: vector [m] = 0 on nb
 
 def program(body: str, scene: str = SCENE) -> str:
     return scene + textwrap.dedent(body).lstrip("\n")
-
-
-def run(src: str):
-    return check(src, stop_after="types")
-
-
-def findings(src: str) -> list[tuple[str, int, int]]:
-    return [(d.code, d.span.line, d.span.col) for d in run(src).diagnostics]
-
-
-def codes(src: str) -> list[str]:
-    return [d.code for d in run(src).diagnostics]
-
-
-def at(src: str, needle: str, nth: int = 0, offset: int = 0) -> tuple[int, int]:
-    """(line, column) of the ``nth`` occurrence of ``needle`` in ``src`` (plus ``offset``
-    characters), counted independently of the parser."""
-    i = -1
-    for _ in range(nth + 1):
-        i = src.index(needle, i + 1)
-    i += offset
-    line = src.count("\n", 0, i) + 1
-    return line, i - (src.rfind("\n", 0, i) + 1) + 1
 
 
 def diag(src: str, code: str):

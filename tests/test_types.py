@@ -10,7 +10,8 @@ import pytest
 from ppme_analysis import ir
 from ppme_analysis import types as T
 from ppme_analysis.builtins import BUILTINS
-from ppme_analysis.pipeline import check
+
+from .support import position_of as at, typed as run, typed_codes as codes, typed_findings as findings
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -37,25 +38,6 @@ particles a on grid(4, 4, 4) in box:
 
 def program(body: str, scene: str = SCENE2) -> str:
     return scene + textwrap.dedent(body).lstrip("\n")
-
-
-def run(src: str):
-    return check(src, stop_after="types")
-
-
-def findings(src: str) -> list[tuple[str, int, int]]:
-    return [(d.code, d.span.line, d.span.col) for d in run(src).diagnostics]
-
-
-def codes(src: str) -> list[str]:
-    return [d.code for d in run(src).diagnostics]
-
-
-def at(src: str, needle: str, nth: int = 0) -> tuple[int, int]:
-    i = -1
-    for _ in range(nth + 1):
-        i = src.index(needle, i + 1)
-    return src.count("\n", 0, i) + 1, i - (src.rfind("\n", 0, i) + 1) + 1
 
 
 def past(src: str, needle: str, k: int, nth: int = 0) -> tuple[int, int]:

@@ -25,6 +25,8 @@ from ppme_analysis.dims import DIMENSIONLESS, LENGTH, MASS, TIME, Dim
 from ppme_analysis.fixes import apply_edits
 from ppme_analysis.pipeline import check
 
+from .support import line_of as line
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = sorted((ROOT / "examples").glob("*.ppme"))
 
@@ -52,12 +54,6 @@ def codes(src: str, info: bool = False):
     return [(d.code, d.span.line) for d in units_diags(src, info)]
 
 
-def line(src: str, text: str) -> int:
-    """The 1-based line of the first line of ``src`` containing ``text``."""
-    for i, ln in enumerate(textwrap.dedent(src).split("\n"), start=1):
-        if text in ln:
-            return i
-    raise AssertionError(f"{text!r} not in the source")
 
 
 HEAD = """\
