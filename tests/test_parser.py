@@ -715,19 +715,13 @@ def _fast_tokens(text: str):
     st = ps._get()
     seen = []
     lexer = st["lexer"]
-    real_lex = lexer.lex
-
-    def recording_lex(lexer_state, parser_state):
-        for tok in real_lex(lexer_state, parser_state):
-            if tok.type not in ("_INDENT", "_DEDENT"):
-                seen.append((tok.type, tok.value, tok.line, tok.column))
-            yield tok
-
-    lexer.lex = recording_lex
+    # every token the parser reads, from the lexer and from the expression fast path
+    # (which reads whole expressions itself), in order; layout tokens are not recorded
+    lexer.trace = seen
     try:
         program, diags = ps.parse(text)
     finally:
-        del lexer.lex
+        lexer.trace = None
     assert diags == []
     return seen
 

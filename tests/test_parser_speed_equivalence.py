@@ -2,10 +2,11 @@
 
 The parser takes shortcuts on its hot path: spans and expression nodes made without the
 dataclass constructors, lark's child filters specialised by shape, a token regex with its
-alternatives reordered and unnamed, operator reduction inlined in the precedence climb.
-Each is checked here against an independent reference: the constructors themselves,
-lark's own ``ChildFilterLALR``, the token regex in its original named-group form, and
-spans written out by hand.
+alternatives reordered and unnamed, operator reduction inlined in the precedence climb,
+and the expression fast path (whole expressions read by the lexer). Each is checked here
+against an independent reference: the constructors themselves, lark's own
+``ChildFilterLALR``, the token regex in its original named-group form, spans written out
+by hand, and the LALR parser with the fast path turned off.
 """
 
 from __future__ import annotations
@@ -212,3 +213,90 @@ def test_parse_twice_gives_identical_ir_with_spans():
         a, da = ps.parse(text)
         b, db = ps.parse(text)
         assert _dump(a) == _dump(b) and da == db
+
+
+# --------------------------------------------------------------------------- the expression fast path
+
+_ATOMS = ["a", "b", "p.U", "q.x.y", "1", "2.5", "1e3", "0.5 [m]", "f(a)", "g(a, b)", "h()", "sqrt(a)",
+          "dot(a, b)", "lap(U)", "lap(U, V)", "diff(U, x)", "(a)", "(a + b)", "∇²U", "∇U", "∇·V", "√a",
+          "∂U/∂x", "x", "if", "in", "not", "for", "steps", "sum(p.m for p in c)", "count(p in c)",
+          '"s"', "a²", "b⁻¹", "2.x", "f (a)", "p.f(a)", "1" * 400, "9" * 400 + ".0e999"]
+_OPS = ["+", "-", "*", "/", "^", "**", "·", "×", "<", "≤", "==", "and", "or", " ", "²", "if", "else",
+        "not", ",", ")", "(", "[", ".", "for", "in", "steps", "=", ":", "∇²", "√", "\n", "@"]
+
+
+def _random_expression(rng, depth=0):
+    parts = []
+    for i in range(rng.randint(1, 7)):
+        r = rng.random()
+        if r < 0.15 and depth < 3:
+            parts.append(rng.choice(["(", "f(", "sqrt(", "∇²(", "g(a, "]) + _random_expression(rng, depth + 1) + ")")
+        elif r < 0.22 and depth < 3:
+            parts.append(" if ".join([_random_expression(rng, depth + 1)] * 2) + " else " + _random_expression(rng, depth + 1))
+        elif r < 0.3:
+            parts.append(rng.choice(["-", "+", "not ", "- -"]) + rng.choice(_ATOMS))
+        else:
+            parts.append(rng.choice(_ATOMS))
+        if rng.random() < 0.9:
+            parts.append(rng.choice(_OPS[:15]))
+        else:
+            parts.append(rng.choice(_OPS))
+    return (" " if rng.random() < 0.5 else "").join(parts[:-1])
+
+
+_CONTEXTS = ["init:\n    let q = {}\n", "init:\n    let q = {}\n    let r = q\n        let s = 1\n", "init:\n    let q = {}\nparam z = 1\n",
+             "init:\n    let q = {}  # c\n\n    let r = 1\n", "param a = {}\n", "init:\n    foreach p in c:\n        p.U += {}\n        let z = 1\n",
+             'timeloop step {} for 10:\n    every 3 steps:\n        print c (U) to "x"\n',
+             "domain box = [0, {}] x [0, 1] [m] periodic\n", "init:\n    if {}:\n        let a = ({}\n)\n"]
+
+
+def _with_and_without_fast_path(parse, text):
+    lexer = ps._get()["lexer"]
+    fast = parse(text)
+    entries, lexer.fast_entries = lexer.fast_entries, {}
+    try:
+        plain = parse(text)
+    finally:
+        lexer.fast_entries = entries
+    return fast, plain
+
+
+def test_fast_path_builds_what_the_lalr_parser_builds():
+    # the same IR (spans, ann) and the same diagnostics with the expression fast path on
+    # and off, on the examples, on every example cut short, and on random expressions
+    # (most of them wrong) in several contexts
+    rng = random.Random(5)
+    texts = list(TEXTS) + [t[:k] for t in TEXTS[:3] for k in range(0, len(t), 97)]
+    for _ in range(700):
+        e = _random_expression(rng)
+        texts.append(rng.choice(_CONTEXTS).replace("{}", e))
+        fast, plain = _with_and_without_fast_path(ps.parse_expr, e)
+        assert _dump(fast[0]) == _dump(plain[0]) and fast[1] == plain[1], e
+    for text in texts:
+        fast, plain = _with_and_without_fast_path(ps.parse, text)
+        assert _dump(fast[0]) == _dump(plain[0]), text
+        assert [(d.code, d.span, d.message) for d in fast[1]] == [(d.code, d.span, d.message) for d in plain[1]], text
+
+
+def test_fast_path_reads_most_expressions_of_the_examples():
+    lexer = ps._get()["lexer"]
+    read = lexer.fast_read
+    outcomes = []
+
+    def counting(*args):
+        try:
+            result = read(*args)
+        except ps._Bail:
+            outcomes.append(False)
+            raise
+        outcomes.append(True)
+        return result
+
+    lexer.fast_read = counting
+    try:
+        for name in ("gray_scott", "lennard_jones", "dem_avalanche"):
+            ps.parse((ROOT / "examples" / f"{name}.ppme").read_text(encoding="utf-8"))
+    finally:
+        lexer.fast_read = read
+    # (the others: units, reductions, a keyword after a name such as `skin`)
+    assert len(outcomes) > 100 and sum(outcomes) > 0.7 * len(outcomes)

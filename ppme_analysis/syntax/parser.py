@@ -11,7 +11,12 @@ ours, for speed and for messages:
   checks that it yields exactly the tokens of lark's own lexer on the grammar;
 - ``_Driver``: a lean LALR loop over lark's table and callbacks;
 - expressions: the grammar reads an operand/operator sequence and ``_Lower._climb`` builds
-  the tree by precedence, iteratively.
+  the tree by precedence, iteratively;
+- the expression fast path (``_expression_fast_path``): where the parser expects an
+  expression, the lexer reads the whole expression itself and hands the parser its IR
+  node as one token (a goto on ``expr``). It builds what the LALR parser and ``_Lower``
+  would build, and leaves anything it does not cover, and every error, to them, so the
+  IR and the diagnostics are the same with it and without it (a test checks both).
 
 The hot path (a token, a reduction, a node each cost a few microseconds, and a long
 program has 100,000s of them) avoids generic machinery: spans and the expression nodes
@@ -195,6 +200,27 @@ class PpmeLexer:
         self.top_level = True  # parsing items (not an expression): the first line starts at column 1
         self.open_stack: list[Tok] = []
         self.last_real: Tok | None = None
+        # the expression fast path (``use_fast_path``); off for lark's own use of the lexer
+        self.fast_entries: dict = {}
+        self.fast_read = None
+        self.lower = None  # whose ``depth`` table learns the depth of a fast-read expression
+        # a list to record every token read, as (type, value, line, column) (for tests)
+        self.trace: list | None = None
+
+    def use_fast_path(self, rows, lower, tables: dict) -> bool:
+        """Turn on the expression fast path; its table facts are taken from (or, when
+        missing or made for other token sets, put in) ``tables["fast_path"]``. Returns
+        whether they were put there (then the tables are worth saving again)."""
+        cached = tables.get("fast_path")
+        built = _expression_fast_path(rows, self.keywords, self.punct, cached)
+        if built is None:
+            return False
+        self.fast_entries, self.fast_read, analysis = built
+        self.lower = lower
+        if analysis is not cached:
+            tables["fast_path"] = analysis
+            return True
+        return False
 
     def lex(self, lexer_state, parser_state):
         # the driver passes the text itself; lark passes a LexerState holding a TextSlice
@@ -224,6 +250,10 @@ class PpmeLexer:
         # scanner matches at the end of the previous match (every match is anchored)
         match = _TOKEN.scanner(text, pos, end).match
         new_tok = object.__new__
+        fast_entries = self.fast_entries
+        fast_read = self.fast_read
+        trace = self.trace
+        give_up_at = -1  # where the fast path last gave up: it is not tried again before that
         while pos < end:
             m = match()
             if m is None:
@@ -250,6 +280,8 @@ class PpmeLexer:
                     continue
                 line_tokens = 0
                 tok = Tok("_NL", value, nl_line, nl_col, line, nxt - line_start + 1, nl_pos, nxt)
+                if trace is not None:
+                    trace.append(("_NL", value, nl_line, nl_col))
                 yield tok
                 indent_str = value[value.rfind("\n") + 1 :]
                 indent = indent_str.count(" ") + indent_str.count("\t") * 8
@@ -284,6 +316,45 @@ class PpmeLexer:
                 typ = "INT" if "INT" in acc and "NUMBER" not in acc and value.isdigit() else "NUMBER"
             else:
                 typ = _TOKEN_KINDS[kind]
+            entry = fast_entries.get(stack[-1])
+            if entry is not None and typ in entry[1] and pos >= give_up_at:
+                # an expression starts here: read it whole if the fast path can. Where it
+                # gave up, the expressions that started before are left to the LALR
+                # parser (trying each one inside would cost time quadratic in the line).
+                mark = len(trace) if trace is not None else 0
+                try:
+                    node, depth, more, after = fast_read(
+                        text, pos, nxt, typ, line, line_start, end, not opened, len(opened), states[entry[0]], trace)
+                except _Bail as stop:
+                    node = None
+                    give_up_at = max(give_up_at, stop.args[0], nxt)
+                else:
+                    if line_tokens + more > MAX_LINE_TOKENS:
+                        node = None
+                        give_up_at = after
+                if node is not None:
+                    if depth > 1:
+                        self.lower.depth[id(node)] = depth
+                    if trace is not None:
+                        trace.insert(mark, (typ, value, line, col))
+                    line_tokens += more
+                    sp = node.span
+                    tok = new_tok(Tok)
+                    tok.type = "expr"
+                    tok.value = node
+                    tok.line = sp.line
+                    tok.column = sp.col
+                    tok.end_line = line
+                    tok.end_column = sp.end_col
+                    tok.start_pos = pos
+                    tok.end_pos = line_start + sp.end_col - 1
+                    self.last_real = tok  # (where its last token ends)
+                    pos = after
+                    match = _TOKEN.scanner(text, pos, end).match
+                    yield tok
+                    continue
+                if trace is not None:
+                    del trace[mark:]
             # Tok(typ, value, line, col, line, col + nxt - pos, pos, nxt) without the
             # call of __init__ (a tenth of the lexer's time)
             tok = new_tok(Tok)
@@ -305,6 +376,8 @@ class PpmeLexer:
                     # a stray or mismatched bracket is left to the parser to reject
             self.last_real = tok
             pos = nxt
+            if trace is not None:
+                trace.append((typ, value, line, col))
             yield tok
         while len(levels) > 1:
             levels.pop()
@@ -972,6 +1045,406 @@ class _Lower:
         return ir.Timeloop(c[2], until=c[4], body=c[7], span=self._item_span(c))
 
 
+# --------------------------------------------------------------------------- expressions, fast
+
+
+class _Bail(Exception):
+    """The expression fast path met something it leaves to the LALR parser."""
+
+
+def _expression_fast_path(rows, keywords: dict, punct: dict, analysis: dict | None = None):
+    """A reader for whole expressions that builds the IR the LALR parser and ``_Lower``
+    would build from the same tokens, without the table walk: most tokens of a program
+    are in expressions, and a shift, a reduction and a callback per token cost more
+    than the node itself.
+
+    It covers names, numbers without a unit, parentheses, calls, ``.name``, ∇² ∇· ∇ √,
+    prefix and infix operators, superscripts, juxtaposition and ``a if c else b``; for
+    anything else (a unit, a reduction, ∂/∂x, a line break inside brackets, an error of
+    any kind, a limit) it gives up (``_Bail``) and the LALR parser reads the expression,
+    so diagnostics are always the LALR parser's own.
+
+    Keywords are contextual (``PpmeLexer``): the type of a word depends on the LALR state
+    on top of the stack. That state is not tracked here; instead, for each token type P
+    the fast path may just have read, every state that can be on top after reading P
+    inside an expression is taken from the table (all states reachable from a state that
+    expects an expression, over the expression's tokens and any rule), and a word is
+    given a type only when all of them agree (otherwise: ``_Bail``).
+
+    Returns ``(entries, read, analysis)``: ``entries[state]`` is (the state after
+    ``expr`` there, the token types that start the fast path there), ``analysis`` the
+    table facts (``_analyse_expression_states``, given when cached); None when the
+    grammar lacks a token the fast path needs (then the LALR parser reads everything).
+    """
+    try:
+        LPAR, RPAR, COMMA, ATTR, LSQB = punct["("], punct[")"], punct[","], punct["."], punct["["]
+        LAP, DIV, GRAD, SQRT = punct["∇²"], punct["∇·"], punct["∇"], punct["√"]
+        MINUS, PLUS = punct["-"], punct["+"]
+        NOT, IF, ELSE = keywords["not"], keywords["if"], keywords["else"]
+        infix_types = {punct[v] for v in _INFIX_PREC if v in punct}
+        infix_types |= {keywords["or"], keywords["and"]}
+    except KeyError:  # pragma: no cover - a grammar without these tokens
+        return None
+    if len(infix_types) != len(_INFIX_PREC):  # pragma: no cover
+        return None
+    NAME, FUNC, NUMBER, SUP = "NAME", "FUNC", "NUMBER", "SUPERSCRIPT"
+    prefix_types = {MINUS, PLUS, NOT}
+    primary_start = {NAME, FUNC, NUMBER, LPAR, LAP, DIV, GRAD, SQRT}
+    operand_start = primary_start | prefix_types
+    sigma = primary_start | prefix_types | infix_types | {RPAR, COMMA, ATTR, SUP, IF, ELSE}
+    diff_ops = {LAP: "lap", DIV: "div", GRAD: "grad"}
+    openers, closers = {LPAR, LSQB}, {RPAR, punct["]"]}
+
+    key = (tuple(sorted(sigma)), tuple(sorted(operand_start)))
+    if not isinstance(analysis, dict) or analysis.get("key") != key:
+        analysis = _analyse_expression_states(rows, keywords, sigma, operand_start)
+        analysis["key"] = key
+    entries = analysis["entries"]
+    func_ok, word_types, number_ok = analysis["func_ok"], analysis["word_types"], analysis["number_ok"]
+    prec_of = _INFIX_PREC
+    normal = {op: _UNICODE_CMP.get(op, _POW.get(op, op)) for op in _INFIX_PREC}
+    scanner = _TOKEN.scanner
+    mkspan = _mkspan
+    MAX_DEPTH = MAX_EXPR_DEPTH
+    NESTING = 40  # brackets and operators like ∇² read recursively here (the LALR parser: any)
+
+    # A token below is (type, text, column, end column); all are on one line, `line`.
+    # A _Bail carries the column where the fast path gave up.
+
+    def primary(toks, i, line, nesting, opened):
+        # the primary starting at toks[i], with its .name suffixes: (node, depth, i after)
+        typ, value, col, end = toks[i]
+        i += 1
+        if typ == NAME:
+            node = _Name(value, mkspan(line, col, line, end))
+            depth = 1
+        elif typ == NUMBER:
+            node = _Num(_fast_number(value, col), None, mkspan(line, col, line, end))
+            depth = 1
+            if toks[i][0] == LSQB:  # a unit
+                raise _Bail(toks[i][2])
+        elif typ == LPAR or typ == FUNC:
+            nesting += 1
+            opened += 1
+            if nesting > NESTING or opened > MAX_PAREN_DEPTH:
+                raise _Bail(col)
+            if typ == FUNC:
+                if toks[i][0] != LPAR:  # (FUNC is a name directly followed by "(")
+                    raise _Bail(col)
+                i += 1
+            if typ == LPAR:
+                node, depth, i = expr(toks, i, line, nesting, opened)
+                rp = toks[i]
+                if rp[0] != RPAR:
+                    raise _Bail(rp[2])
+                node.span = mkspan(line, col, line, rp[3])  # as _Lower.paren
+            else:
+                args = []
+                depth = 1
+                if toks[i][0] != RPAR:
+                    while True:
+                        arg, d, i = expr(toks, i, line, nesting, opened)
+                        args.append(arg)
+                        if d >= depth:
+                            depth = d + 1
+                        sep = toks[i][0]
+                        if sep == COMMA:
+                            i += 1
+                        elif sep == RPAR:
+                            break
+                        else:  # a reduction (`for`), or an error
+                            raise _Bail(toks[i][2])
+                node = _call_node(value, tuple(args), mkspan(line, col, line, toks[i][3]))
+                if depth > MAX_DEPTH:
+                    raise _Bail(col)
+            i += 1
+        elif typ in diff_ops or typ == SQRT:
+            nesting += 1
+            if nesting > NESTING or toks[i][0] not in primary_start:
+                raise _Bail(col)
+            inner, depth, i = primary(toks, i, line, nesting, opened)
+            sp = inner.span
+            span = mkspan(line, col, sp.end_line, sp.end_col)
+            node = ir.Call("sqrt", (inner,), span=span) if typ == SQRT else ir.Diff(diff_ops[typ], inner, None, span=span)
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise _Bail(col)
+            return node, depth, i  # the operand took the .name suffixes
+        else:
+            raise _Bail(col)
+        while toks[i][0] == ATTR:
+            typ, value, col, end = toks[i + 1]
+            if typ != NAME:
+                raise _Bail(toks[i][2])
+            sp = node.span
+            node = _Attr(node, value, mkspan(sp.line, sp.col, line, end))
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise _Bail(col)
+            i += 2
+        return node, depth, i
+
+    def seq(toks, i, line, nesting, opened):
+        # operands and operators by precedence, as _Lower._climb: (node, depth, i after)
+        operands = []
+        depths = []
+        ops = []  # (precedence, prefix?, operator, column of a prefix operator)
+        min_prec = 1
+        while True:
+            typ, value, col, end = toks[i]
+            while typ in prefix_types:
+                prec = 4 if value == "not" else 8
+                if prec < min_prec:
+                    raise _Bail(col)
+                ops.append((prec, True, value, col))
+                min_prec = prec
+                i += 1
+                typ, value, col, end = toks[i]
+            if typ == NAME and toks[i + 1][0] != ATTR:  # the commonest operand, inline
+                operands.append(_Name(value, mkspan(line, col, line, end)))
+                depths.append(1)
+                i += 1
+            elif typ in primary_start:
+                node, depth, i = primary(toks, i, line, nesting, opened)
+                operands.append(node)
+                depths.append(depth)
+            else:
+                raise _Bail(col)
+            while True:
+                typ, value, col, end = toks[i]
+                if typ in infix_types:
+                    prec = prec_of[value]
+                    after = 1
+                elif typ in primary_start:  # juxtaposition
+                    prec = 7
+                    after = 2
+                elif typ == SUP:
+                    base = operands[-1]
+                    v = _superscript_value(value)
+                    sp = mkspan(line, col, line, end)
+                    if v < 0:
+                        num = ir.Num(-v, span=ir.Span(line, col + 1, line, end))
+                        exponent = ir.Unary("-", num, span=sp)
+                    else:
+                        exponent = _Num(v, None, sp)
+                    bs = base.span
+                    operands[-1] = _BinOp("^", base, exponent, mkspan(bs.line, bs.col, line, end))
+                    depth = depths[-1] + 1
+                    if depth > MAX_DEPTH:
+                        raise _Bail(col)
+                    depths[-1] = depth
+                    i += 1
+                    continue
+                else:
+                    prec = after = 0  # the end of the sequence
+                while ops:
+                    entry = ops[-1]
+                    top = entry[0]
+                    if top > prec or (top == prec and prec != 9):
+                        if top == 5 and prec == 5:  # comparisons do not chain
+                            raise _Bail(col)
+                        ops.pop()
+                        if entry[1]:
+                            arg = operands[-1]
+                            sp = arg.span
+                            node = _Unary(entry[2], arg, mkspan(line, entry[3], sp.end_line, sp.end_col))
+                            depth = depths[-1] + 1
+                        else:
+                            right = operands.pop()
+                            dr = depths.pop()
+                            left = operands[-1]
+                            lsp, rsp = left.span, right.span
+                            node = _BinOp(entry[2], left, right, mkspan(lsp.line, lsp.col, rsp.end_line, rsp.end_col))
+                            depth = depths[-1]
+                            depth = (depth if depth > dr else dr) + 1
+                        if depth > MAX_DEPTH:
+                            raise _Bail(col)
+                        operands[-1] = node
+                        depths[-1] = depth
+                    else:
+                        break
+                if after == 2:
+                    ops.append((7, False, "*", 0))
+                    node, depth, i = primary(toks, i, line, nesting, opened)
+                    operands.append(node)
+                    depths.append(depth)
+                    min_prec = 8
+                    continue
+                if after:
+                    ops.append((prec, False, normal[value], 0))
+                    min_prec = 8 if prec == 9 else prec + 1
+                    i += 1
+                    break  # to the next operand
+                return operands[0], depths[0], i
+
+    def expr(toks, i, line, nesting, opened):
+        then, depth, i = seq(toks, i, line, nesting, opened)
+        if toks[i][0] != IF:
+            return then, depth, i
+        cond, dc, i = seq(toks, i + 1, line, nesting, opened)
+        if toks[i][0] != ELSE:
+            raise _Bail(toks[i][2])
+        if nesting >= NESTING:
+            raise _Bail(toks[i][2])
+        orelse, do, i = expr(toks, i + 1, line, nesting + 1, opened)
+        node = IfExp(cond, then, orelse, span=mkspan(then.span.line, then.span.col, orelse.span.end_line, orelse.span.end_col))
+        depth = max(depth, dc, do) + 1
+        if depth > MAX_DEPTH:
+            raise _Bail(toks[i][2])
+        return node, depth, i
+
+    def read(text, s0, e0, typ0, line, line_start, endpos, nl_ok, open_before, after_row, trace):
+        """The expression whose first token (already typed by the lexer) is text[s0:e0].
+        Returns (node, its depth, tokens read after the first, the next token's start);
+        raises _Bail(the offset where it gave up)."""
+        ls = line_start - 1  # column = offset - ls
+        n_text = len(text)
+        # 1. the tokens up to the end of the line, typed as PpmeLexer would type them
+        # after the token before (a word whose type is not certain ends the list)
+        toks = [(typ0, text[s0:e0], s0 - ls, e0 - ls)]
+        prev = typ0
+        level = 1 if typ0 == LPAR else 0  # brackets opened since the expression's start
+        for m in iter(scanner(text, e0, endpos).match, None):
+            kind = m.lastindex
+            s, e = m.span(kind)
+            value = text[s:e]
+            if kind == _WORD:
+                both = word_types[prev].get(value) if prev in word_types else False
+                if both is None:
+                    if value in keywords:
+                        break
+                    if e < n_text and text[e] == "(":
+                        ok = func_ok[prev]
+                        if ok is None:
+                            break
+                        typ = FUNC if ok else NAME
+                    else:
+                        typ = NAME
+                elif both is False:
+                    break
+                else:
+                    typ = both[1] if e < n_text and text[e] == "(" else both[0]
+            elif kind == _PUNCT:
+                typ = punct[value]
+                # a "," or a closing bracket outside the brackets opened here ends the
+                # expression: the list stops there (an expression inside brackets the
+                # LALR parser opened is read from its start to that bracket only)
+                if typ in openers:
+                    level += 1
+                elif typ in closers or typ == COMMA:
+                    if level == 0:
+                        toks.append((typ, value, s - ls, e - ls))
+                        break
+                    if typ != COMMA:
+                        level -= 1
+            elif kind == _NUMBER:
+                if not number_ok.get(prev):
+                    break
+                typ = NUMBER
+            elif kind == _SUPERSCRIPT:
+                typ = SUP
+            elif kind == _NL:
+                toks.append(("_NL", value, s - ls, e - ls))
+                break
+            else:
+                typ = "STRING"
+            toks.append((typ, value, s - ls, e - ls))
+            prev = typ
+        # reading past the list finds no token; the fast path gives up where the list ends
+        stop = toks[-1][3]
+        toks.append((None, "", stop, stop))
+        # 2. the expression
+        try:
+            node, depth, i = expr(toks, 0, line, 0, open_before)
+            typ, value, col, end = toks[i]
+            if typ not in after_row or (typ == "_NL" and not nl_ok):
+                raise _Bail(col)
+        except _Bail as stop:
+            raise _Bail(stop.args[0] + ls) from None  # as an offset
+        if trace is not None:
+            trace.extend((t[0], t[1], line, t[2]) for t in toks[1:i])
+        return node, depth, i - 1, col + ls
+
+    return entries, read, analysis
+
+
+_INF = float("inf")
+
+
+def _call_node(name: str, args: tuple, sp: ir.Span) -> ir.Expr:
+    """``_Lower.call`` without its checks (the fast path leaves a malformed operator to it)."""
+    n = len(args)
+    if name in ("dot", "cross") and n == 2:
+        return ir.BinOp("·" if name == "dot" else "×", args[0], args[1], span=sp)
+    if name in ("lap", "grad", "div") and n == 1:
+        return ir.Diff(name, args[0], span=sp)
+    if name == "diff" and n == 2 and isinstance(args[1], ir.Name) and args[1].id in _AXES:
+        return ir.Diff("partial", args[0], args[1].id, span=sp)
+    if name in ("lap", "grad", "div", "diff"):
+        raise _Bail(sp.col)
+    return _Call(name, args, sp)
+
+
+def _fast_number(value: str, where: int):
+    """``_Lower._number`` for the fast path: an out-of-range number is left to it."""
+    try:
+        if "." in value or "e" in value or "E" in value:
+            number = float(value)
+            if number == _INF:
+                raise _Bail(where)
+            return number
+        return int(value)
+    except (OverflowError, ValueError):
+        raise _Bail(where) from None
+
+
+def _analyse_expression_states(rows, keywords: dict, sigma: set, operand_start: set) -> dict:
+    """The table facts the fast path relies on, as plain data (cached with the tables):
+    the states where an expression may start, and how the lexer types a word or a
+    number after each kind of token inside an expression (see ``_expression_fast_path``)."""
+    NAME, FUNC = "NAME", "FUNC"
+    # the states inside expressions: reachable from one expecting `expr`
+    entries = {}
+    for state, row in enumerate(rows):
+        if row is not None and type(row.get("expr")) is int:
+            starts = frozenset(t for t in operand_start if type(row.get(t)) is int)
+            if starts:
+                entries[state] = (row["expr"], starts)
+    seen = set(entries)
+    work = list(entries)
+    while work:
+        for sym, nxt in rows[work.pop()].items():
+            if type(nxt) is int and (sym in sigma or not sym.isupper()) and nxt not in seen:
+                seen.add(nxt)
+                work.append(nxt)
+
+    def word_type(acc, value, paren):  # PpmeLexer's rule
+        typ = keywords.get(value)
+        if typ is None or typ not in acc:
+            if typ is None or "NAME" in acc or "FUNC" in acc:
+                typ = FUNC if paren and "FUNC" in acc else NAME
+        return typ
+
+    # decisions per token type read last: FUNC allowed after it (True/False, None: the
+    # states disagree), the type of each keyword word (None: they disagree), numbers
+    # plain NUMBER (not INT) in all of them
+    func_ok, word_types, number_ok = {}, {}, {}
+    for p in sigma:
+        tops = [rows[x][p] for x in seen if type(rows[x].get(p)) is int]
+        accs = [rows[z] for z in tops]
+        if not accs:
+            continue
+        f = {"FUNC" in a for a in accs}
+        func_ok[p] = f.pop() if len(f) == 1 else None
+        types = {}
+        for value in keywords:
+            both = {(word_type(a, value, False), word_type(a, value, True)) for a in accs}
+            types[value] = both.pop() if len(both) == 1 else None
+        word_types[p] = types
+        number_ok[p] = not any("INT" in a and "NUMBER" not in a for a in accs)
+    return dict(entries=entries, func_ok=func_ok, word_types=word_types, number_ok=number_ok)
+
+
 # --------------------------------------------------------------------------- the parser
 
 
@@ -1263,6 +1736,7 @@ def _get():
     lower = _Lower()
     tables = _load_tables(path, grammar)
     driver = None
+    cacheable = True
     if tables is not None:
         try:
             driver = _Driver(tables, lower)
@@ -1274,6 +1748,8 @@ def _get():
         if cacheable:
             _save_tables(path, tables)
     lexer = PpmeLexer(tables["keywords"], tables["punct"])
+    if lexer.use_fast_path(driver.rows, lower, tables) and cacheable:
+        _save_tables(path, tables)  # with the fast path's table facts
     st.update(lower=lower, lexer=lexer, terms=tables["literals"], driver=driver)
     return st
 
@@ -1349,7 +1825,8 @@ class _Driver:
                     raise _SyntaxStop(tok, {s for s in rows[state_stack[-1]] if s.isupper()}) from None
                 if type(act) is int:
                     push_state(act)
-                    push_value(tok)
+                    # (an expression read whole by the lexer's fast path: its node)
+                    push_value(tok if typ != "expr" else tok.value)
                     break
                 size, origin, cb = act
                 if size == 1:  # the most common: replace the top in place
