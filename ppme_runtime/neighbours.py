@@ -161,8 +161,16 @@ class NeighbourList:
             order_g = order_g + nl
             rank = np.empty(nl, np.int64)
             rank[order_l] = np.arange(nl)
-            binned[t] = (cs_l, np.ascontiguousarray(pos[order_l]), order_l.astype(np.int32),
-                         cs_g, np.ascontiguousarray(pos[order_g]), order_g.astype(np.int32), rank)
+            if grid.fine > 1:
+                # the column search reads the copies by axis (one array per axis: its
+                # distance pass runs on several candidates at once, SIMD)
+                cpos_l = np.ascontiguousarray(pos[order_l].T)
+                cpos_g = np.ascontiguousarray(pos[order_g].T)
+            else:
+                cpos_l = np.ascontiguousarray(pos[order_l])
+                cpos_g = np.ascontiguousarray(pos[order_g])
+            binned[t] = (cs_l, cpos_l, order_l.astype(np.int32),
+                         cs_g, cpos_g, order_g.astype(np.int32), rank)
         r2 = self.range**2
         # "surely inside": r < cutoff - skin at the build, so r < cutoff while no particle
         # moved more than skin/2 (the rebuild criterion); 1e-9 below it against round-off
@@ -171,15 +179,16 @@ class NeighbourList:
             ss = sets[s]
             for t in self.targets:
                 cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, rank = binned[t]
-                pos_t = sets[t].arrays["pos"]
                 same = s == t
                 half = self.half and same
                 key = (s, t)
                 cap = self._capacity.get(key, max(64, 32 * ss.n_local))
                 start = np.empty(ss.n_local + 1, np.int64)
                 inner = np.empty(ss.n_local, np.int64)
-                # one row's entries beyond cutoff - skin wait here while it is reordered
+                # one row's entries beyond cutoff - skin wait here while it is scanned, and
+                # one column run's squared distances (a row meets each slot at most once)
                 shell = np.empty(max(1, cslot_l.size + cslot_g.size), np.int32)
+                dist2 = np.empty(shell.size) if grid.fine > 1 else shell[:0].astype(np.float64)
                 old = self.blocks.pop(key, None)  # free the old list before the new one
                 del old
                 while True:
@@ -188,7 +197,7 @@ class NeighbourList:
                         nnz = _search_columns(ss.arrays["pos"], ss.n_local, rank, cs_l, cpos_l,
                                               cslot_l, cs_g, cpos_g, cslot_g, grid.lo,
                                               grid.inv_cs, grid.nc, self.range, same, half,
-                                              start, index, inner2, inner, shell, pos_t)
+                                              start, index, inner2, inner, shell, dist2)
                     else:
                         nnz = _search(ss.arrays["pos"], ss.n_local, rank, cs_l, cpos_l, cslot_l,
                                       cs_g, cpos_g, cslot_g, grid.lo, grid.inv_cs, grid.nc,
@@ -317,52 +326,64 @@ def _search(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, lo, in
 
 
 @njit(cache=True)
-def _scan_run(cpos, m0, m1, x0, x1, x2, r2, slots, skip, index, k):
-    """Candidates m0..m1 (room known): each slot written, kept when within range."""
-    for m in range(m0, m1):
-        d = x0 - cpos[m, 0]
+def _scan_column_run(cx, cy, cz, m0, m1, x0, x1, x2, r2, inner2, slots, skip, index, k, shell,
+                     ks, dist2):
+    """One column run of candidates m0..m1 (copies by axis: cx, cy, cz). First their
+    squared distances, a pass without other stores that LLVM runs on several candidates at
+    once (unsigned indices: no negative-index wraparound in the way); then the kept slots,
+    split as they come, branch-free: each slot written to both streams, a stream's end
+    advanced when it keeps it (within sqrt(inner2): ``index`` at k, the others: ``shell``
+    at ks). Near the end of ``index`` it counts what does not fit (the caller grows it)."""
+    b = np.uint64(m0)
+    n = np.uint64(m1 - m0)
+    for q in range(n):
+        m = b + q
+        d = x0 - cx[m]
         d2 = d * d
-        d = x1 - cpos[m, 1]
+        d = x1 - cy[m]
         d2 += d * d
-        d = x2 - cpos[m, 2]
+        d = x2 - cz[m]
         d2 += d * d
-        j = slots[m]
-        index[k] = j
-        k += np.int64((d2 < r2) & (j != skip))
-    return k
-
-
-@njit(cache=True)
-def _scan_run_checked(cpos, m0, m1, x0, x1, x2, r2, slots, skip, index, k):
-    """The same near the end of ``index``: counts what does not fit (the caller grows it)."""
-    cap = index.size
-    for m in range(m0, m1):
-        d = x0 - cpos[m, 0]
-        d2 = d * d
-        d = x1 - cpos[m, 1]
-        d2 += d * d
-        d = x2 - cpos[m, 2]
-        d2 += d * d
-        j = slots[m]
-        if d2 < r2 and j != skip:
-            if k < cap:
+        dist2[q] = d2
+    if k + ks + (m1 - m0) <= index.size:
+        for q in range(n):
+            j = slots[b + q]
+            d2 = dist2[q]
+            ok = j != skip
+            index[k] = j
+            shell[ks] = j
+            k += np.int64((d2 < inner2) & ok)
+            ks += np.int64((d2 >= inner2) & (d2 < r2) & ok)
+        return k, ks
+    for q in range(n):
+        j = slots[b + q]
+        d2 = dist2[q]
+        if j == skip or d2 >= r2:
+            continue
+        if d2 < inner2:
+            if k < index.size:
                 index[k] = j
             k += 1
-    return k
+        else:
+            shell[ks] = j
+            ks += 1
+    return k, ks
 
 
 @njit(cache=True)
 def _search_columns(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g, lo, inv_cs,
-                    nc, r, same, half, start, index, inner2, inner, shell, tpos):
+                    nc, r, same, half, start, index, inner2, inner, shell, dist2):
     """``_search`` on a grid of columns (3-d, ``CellGrid.fine`` > 1): per neighbouring
     column (a, b), the z-window of half-width sqrt(r² - (distance to the column across)²)
     is one contiguous run of cells. Half lists: owned targets in the columns after i's,
     and in i's own column those after i in cell order; ghosts in every column. Positions
     outside the grid are clamped into the border cells, so a border column reaches to
-    infinity across (no pruning there).
+    infinity across (no pruning there). The copies are by axis (``cpos[a, m]``).
 
-    Each row is then reordered: its entries within sqrt(inner2) (up to ``inner[i]``), then
-    the others (through ``shell``); ``tpos`` are the target's positions by slot."""
+    Each row holds its entries within sqrt(inner2) (up to ``inner[i]``), then the others,
+    each group in scan order: the kept entries go to two streams as they are scanned
+    (the row's others wait in ``shell``), which costs less than a second pass over the
+    row gathering the positions again (-15 % for the LJ liquid)."""
     cap = index.size
     r2 = r * r
     r2p = r2 * (1.0 + 1e-9)  # pruning only: conservative against rounding at cell edges
@@ -371,6 +392,8 @@ def _search_columns(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g
     n2 = nc[2]
     cs0 = 1.0 / inv_cs[0]
     cs1 = 1.0 / inv_cs[1]
+    lx, ly, lz = cpos_l[0], cpos_l[1], cpos_l[2]
+    gx, gy, gz = cpos_g[0], cpos_g[1], cpos_g[2]
     k = 0
     for i in range(ns):
         start[i] = k
@@ -380,6 +403,7 @@ def _search_columns(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g
         c0 = _cell_coord(x0, lo[0], inv_cs[0], n0)
         c1 = _cell_coord(x1, lo[1], inv_cs[1], n1)
         skip = i if same else -1
+        ks = 0
         for a in range(_cell_coord(x0 - r, lo[0], inv_cs[0], n0),
                        _cell_coord(x0 + r, lo[0], inv_cs[0], n0) + 1):
             ex = 0.0
@@ -406,39 +430,19 @@ def _search_columns(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g
                     m1 = cs_l[row + z_hi + 1]
                     if half and a == c0 and b == c1:
                         m0 = max(m0, rank[i] + 1)
-                    if k + (m1 - m0) <= cap:
-                        k = _scan_run(cpos_l, m0, m1, x0, x1, x2, r2, cslot_l, skip, index, k)
-                    else:
-                        k = _scan_run_checked(cpos_l, m0, m1, x0, x1, x2, r2, cslot_l, skip,
-                                              index, k)
+                    if m1 > m0:
+                        k, ks = _scan_column_run(lx, ly, lz, m0, m1, x0, x1, x2, r2, inner2,
+                                                 cslot_l, skip, index, k, shell, ks, dist2)
                 m0 = cs_g[row + z_lo]
                 m1 = cs_g[row + z_hi + 1]
                 if m1 > m0:
-                    if k + (m1 - m0) <= cap:
-                        k = _scan_run(cpos_g, m0, m1, x0, x1, x2, r2, cslot_g, -1, index, k)
-                    else:
-                        k = _scan_run_checked(cpos_g, m0, m1, x0, x1, x2, r2, cslot_g, -1,
-                                              index, k)
-        # the row in two groups (a pass over its ~40 entries: cheaper than sorting
-        # ~170 candidates as they are scanned)
-        w = start[i]
-        ks = 0
-        for q in range(start[i], min(k, cap)):
-            j = index[q]
-            d = x0 - tpos[j, 0]
-            d2 = d * d
-            d = x1 - tpos[j, 1]
-            d2 += d * d
-            d = x2 - tpos[j, 2]
-            d2 += d * d
-            near = d2 < inner2
-            index[w] = j
-            shell[ks] = j
-            w += np.int64(near)
-            ks += np.int64(not near)
-        inner[i] = w
+                    k, ks = _scan_column_run(gx, gy, gz, m0, m1, x0, x1, x2, r2, inner2, cslot_g,
+                                             -1, index, k, shell, ks, dist2)
+        inner[i] = k
         for q in range(ks):
-            index[w + q] = shell[q]
+            if k + q < cap:
+                index[k + q] = shell[q]
+        k += ks
     start[ns] = k
     return k
 
