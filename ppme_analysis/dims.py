@@ -127,11 +127,14 @@ class Dim:
         return r
 
     def __pow__(self, n) -> "Dim":
-        r = _POW.get((self, n))  # an int n hashes fast; Fraction(2) finds the same entry
+        # an int n hashes fast; a Fraction's own hash is Python code, so it is keyed by its
+        # numerator and denominator (the result is the same interned Dim either way)
+        key = (self, n) if n.__class__ is not Fraction else (self, n.numerator, n.denominator)
+        r = _POW.get(key)
         if r is None:
             f = _frac(n)
             r = Dim(tuple(a * f for a in self.exps), _scale_pow(self.scale, f))
-            _POW[(self, n)] = r
+            _POW[key] = r
         return r
 
     def inverse(self) -> "Dim":

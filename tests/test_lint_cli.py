@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+import ppme_analysis
 from ppme_analysis import diagnostics, passes, pipeline
 from ppme_analysis.cli import lint, main as ppme_main
 from ppme_analysis.config import (
@@ -700,6 +701,8 @@ def test_explain_scene_prints_the_scene_report(fake, tree, capsys, monkeypatch):
 def test_explain_scene_without_the_report_module_is_a_clear_error(fake, tree, capsys, monkeypatch):
     (tree / "p.ppme").write_text("module p\n")
     monkeypatch.setitem(sys.modules, "ppme_analysis.scene_report", None)  # import fails: not installed
+    # an earlier import left the module as the package's attribute, which `from . import` would find
+    monkeypatch.delattr(ppme_analysis, "scene_report", raising=False)
     rc, out, err = run_lint(capsys, "--explain-scene", "p.ppme")
     assert rc == 2 and out == "" and "needs ppme_analysis.scene_report" in err
 

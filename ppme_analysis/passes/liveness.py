@@ -102,7 +102,7 @@ class _Env:
     """A lexical scope frame; ``bare`` = (set, uid) inside an integrator block,
     ``nlist`` = (list, uid of q) inside a neighbour loop (for contact names)."""
 
-    __slots__ = ("names", "parent", "bare", "nlist", "seen")
+    __slots__ = ("names", "parent", "bare", "nlist", "seen", "plain")
 
     def __init__(self, parent=None, bare=None, nlist=None):
         self.names: dict[str, tuple] = {}
@@ -113,10 +113,14 @@ class _Env:
         # while it is in use (an enclosing block goes on only after this one has ended),
         # so bind() forgets the one name it binds.
         self.seen: dict[str, tuple | None] = {}
+        # name -> what _ModelBuilder._name gives for it here, for the names that resolve
+        # to one symbol (not a bare property nor a contact variable); forgotten likewise
+        self.plain: dict[str, tuple] = {}
 
     def bind(self, name: str, sym: tuple) -> None:
         self.names[name] = sym
         self.seen.pop(name, None)
+        self.plain.pop(name, None)
 
 
 @dataclass
@@ -281,12 +285,20 @@ class _ModelBuilder:
 
     def _stmt(self, s: ir.Stmt, env: _Env) -> None:
         m = self.m
-        if isinstance(s, ir.Let):
+        if s.__class__ is _Let:  # the most common statement: _new_binding etc. inline
             self._expr(s.value, env)
-            b = self._new_binding("local", s.name, s)
-            local = ("local", b.uid)
-            env.bind(s.name, local)
-            self._record_write(s, frozenset((local,)))
+            bindings = m.bindings
+            uid = len(bindings)
+            name = s.name
+            bindings.append(Binding(uid, "local", name, s, len(self.frames) - 1))
+            m.uid_of[id(s)] = uid
+            local = ("local", uid)
+            env.bind(name, local)
+            syms = frozenset((local,))
+            m.writes[id(s)] = syms
+            frame_writes = m.frame_writes
+            for f in self.frames:
+                frame_writes[id(f)].add(local)
         elif isinstance(s, ir.Assign):
             self._expr(s.value, env)
             self._record_write(s, self._target(s.target, env))
@@ -402,8 +414,29 @@ class _ModelBuilder:
         t = type(n)
         if t is _BinOp:
             v = self._v
-            lc, ld, lf = v(n.left, env, rd, depth, res)
-            rc, rdep, rf = v(n.right, env, rd, depth, res)
+            # operands that are numbers (x^2, x/2) or names resolved here before: what _v
+            # gives for them, inline
+            left, right = n.left, n.right
+            lt = left.__class__
+            if lt is _Num:
+                lc, ld, lf = 0, -1, 0
+            elif lt is _Name and res and (got := env.plain.get(left.id)) is not None:
+                self.m.sym[id(left)] = got[0]
+                if got[2]:
+                    self.acc.update(got[2])
+                lc, ld, lf = 0, got[1], _READS_F
+            else:
+                lc, ld, lf = v(left, env, rd, depth, res)
+            rt = right.__class__
+            if rt is _Num:
+                rc, rdep, rf = 0, -1, 0
+            elif rt is _Name and res and (got := env.plain.get(right.id)) is not None:
+                self.m.sym[id(right)] = got[0]
+                if got[2]:
+                    self.acc.update(got[2])
+                rc, rdep, rf = 0, got[1], _READS_F
+            else:
+                rc, rdep, rf = v(right, env, rd, depth, res)
             f = lf | rf
             dep = ld if ld > rdep else rdep
             if n.op == "^" and not _small_int(n.right):
@@ -413,6 +446,12 @@ class _ModelBuilder:
                 cost = lc + rc + 1
         elif t is _Name:
             if res:
+                got = env.plain.get(n.id)
+                if got is not None:  # resolved here before: _name's result, inline
+                    self.m.sym[id(n)] = got[0]
+                    if got[2]:
+                        self.acc.update(got[2])
+                    return 0, got[1], _READS_F
                 got = self._name(n, env)
                 if got is not None:
                     return 0, got[1], _READS_F
@@ -560,6 +599,7 @@ class _ModelBuilder:
             if got is None:
                 got = self.name_syms[s] = (
                     frozenset({s}), _dep_of((s,), m), [s] if s[0] in _VALUE_KINDS else [])
+            env.plain[n.id] = got
             m.sym[id(n)] = got[0]
         if got[2]:
             self.acc.update(got[2])
@@ -644,7 +684,7 @@ class _ModelBuilder:
         return syms
 
 
-_BinOp, _Name, _Num, _Attr, _Call = ir.BinOp, ir.Name, ir.Num, ir.Attr, ir.Call
+_BinOp, _Name, _Num, _Attr, _Call, _Let = ir.BinOp, ir.Name, ir.Num, ir.Attr, ir.Call, ir.Let
 _Unary, _Diff, _Reduction, _IfExp = ir.Unary, ir.Diff, ir.Reduction, ir.IfExp
 
 # what the builder's summaries need of the operators pass (which imports them from here)
@@ -1160,7 +1200,13 @@ class _Liveness:
         (readable through that particle only). Returns the props it writes for every
         particle of their set (definitely, on every path)."""
         done: set = set()
+        writes = self.m.writes
         for s in stmts:
+            if s.__class__ is _Let:  # the most common statement: _stmt inline
+                r = self._reads(s.value)
+                self._use(r, s, through)
+                self._write(s, writes.get(id(s), ()), r, ctl)
+                continue
             got = self._stmt(s, ctl, through)
             if got:
                 done |= got

@@ -309,11 +309,14 @@ class _LazyInfo:
 
 
 class _Entry:
-    __slots__ = ("node", "versions", "group", "derived")
+    __slots__ = ("node", "reads", "stamp", "group", "derived")
 
-    def __init__(self, node, versions, derived=None):
+    def __init__(self, node, reads, stamp, derived=None):
         self.node = node
-        self.versions = versions
+        # what the value reads (None: subtree_reads(node), computed when first needed:
+        # most values are never looked up again) and the write clock when it was computed
+        self.reads = reads
+        self.stamp = stamp
         self.group: RedundantGroup | None = None
         self.derived = derived  # DerivedField for field entries
 
@@ -348,9 +351,12 @@ class _Operators:
         self.intern: dict[tuple, int] = {}
         self.keys: dict[int, int] = {}  # id(node) -> its structural key (see _key)
         self.bound: dict[frozenset, tuple] = {}  # a name's symbols -> the bindings in them
+        # a name's symbols -> (its name or property, Name or Attr, p of p.U, its key)
+        self.leaf_keys: dict[frozenset, tuple] = {}
         self.frames: list[ir.Node] = []
         self.if_depths: list[int] = []
-        self.ver: dict[tuple, int] = {}
+        self.ver: dict[tuple, int] = {}  # symbol -> clock of its last write
+        self.clock = 0
         self.avail: dict[tuple, _Entry] = {}
         self.scopes: list[list] = []
         self.block: DerivedBlock | None = None
@@ -389,9 +395,16 @@ class _Operators:
         self._block(body)
 
     # ---- availability (a value computed earlier, not killed by a write since)
+    # A write bumps the clock and records when each symbol was last written
+    # (``self.ver``); a value stays valid while nothing it reads was written after it
+    # was computed (its ``stamp``).
     def _valid(self, e: _Entry) -> bool:
-        ver = self.ver
-        return all(ver.get(s, 0) == v for s, v in e.versions)
+        reads = e.reads
+        if reads is None:
+            reads = e.reads = subtree_reads(e.node, self.m)
+        last = self.ver
+        stamp = e.stamp
+        return all(last.get(s, -1) < stamp for s in reads if s[0] != "pvar")
 
     def _lookup(self, key) -> _Entry | None:
         e = self.avail.get(key)
@@ -400,16 +413,18 @@ class _Operators:
         return None
 
     def _add(self, key, node, reads, derived=None, scope: int = -1) -> _Entry:
-        ver = self.ver
-        e = _Entry(node, tuple((s, ver.get(s, 0)) for s in reads if s[0] != "pvar"), derived)
+        e = _Entry(node, reads, self.clock, derived)
         self.avail[key] = e
         self.scopes[scope].append(key)
         return e
 
     def _bump(self, syms) -> None:
-        ver = self.ver
-        for s in syms:
-            ver[s] = ver.get(s, 0) + 1
+        if syms:
+            last = self.ver
+            t = self.clock
+            for s in syms:
+                last[s] = t
+            self.clock = t + 1
 
     def _scoped(self, fn, *args) -> None:
         # values computed inside a branch or a loop body are not available after it
@@ -422,8 +437,19 @@ class _Operators:
 
     # ---- statements
     def _block(self, stmts) -> None:
+        writes = self.m.writes
         for s in stmts:
-            self._stmt(s)
+            if s.__class__ is _Let:  # the most common statement: _stmt inline
+                self._expr(s.value)
+                syms = writes.get(id(s))
+                if syms:
+                    last = self.ver
+                    t = self.clock
+                    for x in syms:
+                        last[x] = t
+                    self.clock = t + 1
+            else:
+                self._stmt(s)
 
     def _stmt(self, s) -> None:
         m = self.m
@@ -605,12 +631,12 @@ class _Operators:
         if not summary[2] & _INTEREST_F:
             return  # nothing to merge nor to hoist in it
         op_info = m.op_info
+        externs = m.externs
         d = len(self.frames)
         # pre-order over the parts of interest: node, whether its parent is hoisted,
         # enclosing reductions (the same visit as _expr_walk, less the parts that hold
         # neither a tracked application nor a possible invariant)
         stack = [(e, False, ())]
-        candidates = (ir.Call, ir.BinOp, ir.Diff)
         while stack:
             n, parent_hoisted, reds = stack.pop()
             cost, dep, f = op_info[id(n)]
@@ -630,10 +656,33 @@ class _Operators:
                     level = k
                     if not parent_hoisted:
                         self._hoist(n, cost, level, d, reds)
-            if isinstance(n, candidates) and self._candidate(n, self._lazy_info(n, cost, dep, f)):
-                continue  # a repeat: its parts are part of the repeat
-            inner_reds = reds + (n,) if type(n) is ir.Reduction else reds
+            t = type(n)
+            if t is _Call:
+                # an expensive pure call that reads something (else the compiler folds it)
+                if (n.func in EXPENSIVE and n.func not in externs and not f & _IMPURE_F
+                        and f & (_DIFF_F | _READS_F)
+                        and self._repeat(n, True, _LazyInfo(self, n, dep, True, cost, False,
+                                                            bool(f & _DIFF_F)))):
+                    continue  # a repeat: its parts are part of the repeat
+            elif t is _BinOp:
+                if (n.op == "^" and not f & _IMPURE_F and f & (_DIFF_F | _READS_F)
+                        and not _small_int(n.right)
+                        and self._repeat(n, False, _LazyInfo(self, n, dep, True, cost, False,
+                                                             bool(f & _DIFF_F)))):
+                    continue
+            elif t is _Diff:
+                if self._diff(n, self._lazy_info(n, cost, dep, f)):
+                    continue
             hoisted = level is not None
+            if t is _BinOp:  # (children pushed last to first: popped in source order)
+                c = n.right
+                if id(c) in op_info:
+                    stack.append((c, hoisted, reds))
+                c = n.left
+                if id(c) in op_info:
+                    stack.append((c, hoisted, reds))
+                continue
+            inner_reds = reds + (n,) if t is ir.Reduction else reds
             for c in reversed(expr_children(n)):
                 if id(c) in op_info:
                     stack.append((c, hoisted, inner_reds))
@@ -656,17 +705,34 @@ class _Operators:
         t = type(n)
         syms = self.m.sym.get(id(n))
         if syms is not None and (t is ir.Attr or t is ir.Name):
+            # the key of a name (property access) read before with these symbols
+            word = n.id if t is ir.Name else n.attr
+            known = self.leaf_keys.get(syms)
+            if known is not None and known[0] == word and known[1] is t and (
+                    t is ir.Name or known[2] == n.value.id):
+                return known[3]
             # which binding a name stands for is part of its identity (see _info)
             bound = self.bound.get(syms)
             if bound is None:
                 bound = self.bound[syms] = tuple(
-                    x[1] for x in syms if x[0] == "pvar" or x[0] == "local")
+                    [x[1] for x in syms if x[0] == "pvar" or x[0] == "local"])
             if t is ir.Attr:
                 tag = ("a", n.attr, n.value.id, bound)
             else:
                 tag = ("n", n.id, bound)
+            intern = self.intern
+            k = intern.setdefault(tag, len(intern))
+            self.leaf_keys[syms] = (word, t, n.value.id if t is ir.Attr else None, k)
+            return k
         elif t is ir.BinOp:
-            tag = ("b", n.op, self._k(n.left), self._k(n.right))
+            lk = self._k(n.left)
+            r = n.right
+            if r.__class__ is ir.Num and r.unit is None:  # x^2, x/2: the number inline
+                intern = self.intern
+                rk = intern.setdefault(("N", r.value, None), len(intern))
+            else:
+                rk = self._k(r)
+            tag = ("b", n.op, lk, rk)
         elif t is ir.Num:
             tag = ("N", n.value, (n.unit.terms, n.unit.scale) if n.unit else None)
         elif t is ir.Name:
@@ -751,10 +817,16 @@ class _Operators:
         is_pow = isinstance(n, ir.BinOp) and n.op == "^" and not _small_int(n.right)
         if not (is_call or is_pow) or not ni.pure or ni.literal:
             return False
+        return self._repeat(n, is_call, ni)
+
+    def _repeat(self, n, is_call: bool, ni) -> bool:
+        """_candidate of an expensive pure call (``is_call``) or a non-integer power that
+        is no literal."""
         key = ("val", ni.key)
         first = self._lookup(key)
         if first is None:
-            self._add(key, n, ni.reads)
+            # (the reads of a summarised node are found when a lookup needs them)
+            self._add(key, n, None if ni.__class__ is _LazyInfo else ni.reads)
             return False
         g = first.group
         if g is None:
@@ -868,6 +940,9 @@ class _Operators:
                 self.call_count[func] = k
                 self.used_names.add(name)
                 return name
+
+
+_Call, _BinOp, _Diff, _Let = ir.Call, ir.BinOp, ir.Diff, ir.Let
 
 
 def _shallow(x: ir.Node) -> tuple:

@@ -1332,6 +1332,16 @@ class Resolver:
                     inner = None if scope is self._globals or scope is self._builtins or scope is None else scope.symbols
                     self._expr(sub, where, depth + 1, inner)
             return
+        elif c is _Unary or c is _IfExp:  # sub_expressions() of the two, inline
+            if c is _Unary:
+                kids = (node.operand,) if isinstance(node.operand, _Expr) else ()
+            else:
+                kids = tuple([x for x in (node.cond, node.then, node.orelse) if isinstance(x, _Expr)])
+            if not kids:
+                return
+            if depth > _MAX_RECURSION:
+                self.expr_iterative(node, w)
+                return
         elif isinstance(node, ir.Node):
             kids = sub_expressions(node)
             if not kids:
@@ -1434,6 +1444,7 @@ _NO_PROPS: dict = {}
 _LOCAL, _PARTICLE_VAR = S.LOCAL, S.PARTICLE_VAR
 _BinOp, _Name, _Num, _Attr, _Call, _Reduction, _Expr = (
     ir.BinOp, ir.Name, ir.Num, ir.Attr, ir.Call, ir.Reduction, ir.Expr)
+_Unary, _IfExp = ir.Unary, ir.IfExp
 # Kinds of names that are plain values: reading one needs no further check.
 _PLAIN_VALUES = frozenset((S.LOCAL, S.PARAM, S.PROPERTY))
 # Deeper expressions than this are resolved by the iterative walker (the parser caps the

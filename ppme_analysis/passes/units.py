@@ -610,8 +610,8 @@ def _product_factors(e) -> list:
 
 
 _COMPONENTS = ("x", "y", "z")
-_Name, _Num, _BinOp, _Unary, _IfExp, _Reduction, _Attr = (
-    ir.Name, ir.Num, ir.BinOp, ir.Unary, ir.IfExp, ir.Reduction, ir.Attr)
+_Name, _Num, _BinOp, _Unary, _IfExp, _Reduction, _Attr, _Call = (
+    ir.Name, ir.Num, ir.BinOp, ir.Unary, ir.IfExp, ir.Reduction, ir.Attr, ir.Call)
 _MAX_RECURSION = 200  # deeper subtrees are evaluated by _Inference._walk
 
 
@@ -1179,10 +1179,14 @@ class _Inference:
             else:
                 if c is _Reduction:
                     self.particle_vars.append({node.var: (node.set,)})
-                kids = self._kids(node)
+                if c is _Call and node.func != "removed":  # _kids of the usual call, inline
+                    kids = node.args
+                else:
+                    kids = self._kids(node)
         if kids is not None:
             terms = self.terms
             symcache = self._symcache
+            propcache = self._propcache
             a = b = None  # the terms of the last two children (left and right of a BinOp)
             for k in kids:
                 kc = k.__class__
@@ -1194,7 +1198,15 @@ class _Inference:
                 elif kc is _Num and k.unit is None:
                     r = ANY if k.value == 0 else DIMENSIONLESS
                 elif kc is _Attr and (sym := k.ann.get("symbol")) is not None and sym.kind == "property":
-                    r = self._property_term(k, sym)
+                    # _property_term's cached p.U inline (most property reads)
+                    base = k.value
+                    r = None
+                    if k.attr == sym.name and base.__class__ is _Name:
+                        bsym = base.ann.get("symbol")
+                        if bsym is not None and bsym.kind == "particle-var":
+                            r = propcache.get(id(sym))
+                    if r is None:
+                        r = self._property_term(k, sym)
                 else:
                     b, a = self._ev(k, None, kid_in_sum, depth + 1), b
                     continue
@@ -1216,7 +1228,12 @@ class _Inference:
                         self._mixed = True
                     if sum_root:
                         if not self._mixed and (exp is None or (r is exp.term and r.__class__ is Dim)):
-                            sums[sum_index] = None
+                            # dropped; when it is the last entry, it goes (so that an
+                            # expression whose checks all pass leaves the lists empty)
+                            if sum_index == len(sums) - 1:
+                                sums.pop()
+                            else:
+                                sums[sum_index] = None
                         self._mixed = outer_mixed
                 elif a.__class__ is Dim and b.__class__ is Dim:
                     if op == "*" or op == "·" or op == "×":
