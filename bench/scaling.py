@@ -5,7 +5,10 @@
     python bench/scaling.py --quick              # small sizes, a smoke test
 
 For each scene: particle-steps per second on 1 and on 2 ranks (wall time of the stepping,
-the slowest rank; setup and numba compilation excluded), the parallel efficiency
+the slowest rank; setup and numba compilation excluded: the timed steps follow
+``WARMUP`` untimed ones and one rebuild of the neighbour lists, in which each process
+loads its kernels from numba's cache, as ``bench/scenes.py`` does before its windows), the
+parallel efficiency
 (rate on 2 ranks / (2 x rate on 1 rank)), CPU seconds per rank, and the ghost traffic per
 step against what a full-property exchange of the same ghosts would send (the saving from
 sending only the properties the liveness pass marks as read across neighbours).
@@ -44,6 +47,9 @@ SCENES = {
 }
 
 
+WARMUP = 3  # untimed steps before the timed ones (numba cache loads, first messages)
+
+
 def mpiexec() -> str | None:
     cand = Path(sys.executable).parent / "mpiexec"
     return str(cand) if cand.exists() else shutil.which("mpiexec")
@@ -51,8 +57,11 @@ def mpiexec() -> str | None:
 
 def run(scene, ranks, steps, size, params, workdir) -> dict:
     out = Path(workdir) / f"{scene}_{ranks}.npz"
+    # --warmup: the first call of each kernel in a process loads it from numba's cache
+    # (~20 ms per rank); the timed steps come after a few untimed ones and one rebuild of
+    # the lists, on 1 and 2 ranks alike
     cmd = [sys.executable, str(RUNNER), scene, "--steps", str(steps), "--out", str(out),
-           "--timing"]
+           "--timing", "--warmup", str(WARMUP)]
     for s in size:
         cmd += ["--size", s]
     for p in params:
@@ -146,12 +155,15 @@ def print_split(splits) -> None:
     inside MPI calls, waiting for the other rank included, plus packing). mpich waits by
     spinning, so a rank's CPU time includes its waits; the compute part is what the rank
     would need if communication were free, and ``cpu efficiency`` =
-    1-rank CPU / (2 x the larger rank's compute CPU) is the bound a quiet machine can reach."""
+    1-rank CPU / (2 x the larger rank's compute CPU) is the bound a quiet machine can reach.
+    "Without waits" keeps packing and migration (work a quiet machine still does) and takes
+    out only the waits, which on a loaded machine are mostly the other rank descheduled."""
     print("\nper-rank split of the stepping (CPU s; wall s in brackets):")
     print(f"{'scene':6} {'rank':>4} {'owned':>7} {'step cpu':>9} {'compute':>9} {'comm':>9} "
           f"{'comm %':>7}  comm by kind (cpu s)")
     for name, one, ranks in splits:
         compute = []
+        working = []  # CPU without the waits (packing and migration are work)
         for r, st in enumerate(ranks):
             cpu_by = st.get("comm", {}).get("cpu", {})
             wall_by = st.get("comm", {}).get("wall", {})
@@ -159,12 +171,14 @@ def print_split(splits) -> None:
             comm_wall = sum(v for k, v in wall_by.items() if k != "rebuild_total")
             comp = st["cpu"] - comm_cpu
             compute.append(comp)
+            working.append(st["cpu"] - sum(v for k, v in cpu_by.items() if k.startswith("wait")))
             kinds = ", ".join(f"{k} {cpu_by[k]:.3f}" for k, _ in COMM_KINDS if cpu_by.get(k))
             print(f"{name:6} {r:4d} {st['n_local']:7d} {st['cpu']:9.3f} {comp:9.3f} "
                   f"{comm_cpu:9.3f} {comm_cpu / max(st['cpu'], 1e-12):7.1%}  {kinds}"
                   f"  [wall: step {st.get('wall', float('nan')):.3f}, comm {comm_wall:.3f}]")
         print(f"{name:6} 1-rank cpu {one['cpu']:.3f} s: cpu efficiency "
               f"{one['cpu'] / (2 * max(st['cpu'] for st in ranks)):.0%} (with waits), "
+              f"{one['cpu'] / (2 * max(working)):.0%} (without waits), "
               f"{one['cpu'] / (2 * max(compute)):.0%} (compute only)")
     print("kinds: " + "; ".join(f"{k} = {v}" for k, v in COMM_KINDS))
 

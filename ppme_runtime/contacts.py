@@ -62,34 +62,35 @@ class ContactState:
         for key, b in self.nlist.blocks.items():
             if key not in self.values or self.values[key].shape[0] != b.nnz:
                 continue  # the list was rebuilt without us: nothing consistent to keep
-            t = self.touch[key].astype(bool)
-            idi, idj = self.nlist.pairs(sets, *key)
-            out[key] = (idi[t], idj[t], self.values[key][t].copy())
+            out[key] = _export_touching(b.start, b.index, sets[key[0]].arrays["id"],
+                                        sets[key[1]].arrays["id"], self.touch[key],
+                                        self.values[key])
         return out
 
     def remap(self, sets: dict[str, ParticleSet], table: dict | None) -> None:
-        """Fresh arrays aligned with the rebuilt list, touching contacts restored by ids."""
+        """Fresh arrays aligned with the rebuilt list, touching contacts restored by ids.
+
+        An entry (i, j) takes the value of the first table row (id_i, id_j); in a same-set
+        block an entry that no row matches takes ``swap_sign`` times the first row
+        (id_j, id_i) (the pair seen from its other side, see "Orientation" above). Rows
+        are found through the list itself: row (a, b) can only match entries of the row of
+        a's owned slot (all entries of a list row are owned particles' rows), so the cost
+        is the table length times a row's length, with no sort of the table."""
         for key, b in self.nlist.blocks.items():
             v, t = self._fresh(b.nnz)
             if table and key in table and table[key][0].size and b.nnz:
                 oi, oj, ov = table[key]
-                ni, nj = self.nlist.pairs(sets, *key)
-                m = int(max(oi.max(), oj.max(), ni.max(), nj.max())) + 1
-                old = oi * m + oj
-                order = np.argsort(old, kind="stable")
-                old_sorted = old[order]
-                new = ni * m + nj
-                at = np.minimum(np.searchsorted(old_sorted, new), old_sorted.size - 1)
-                hit = old_sorted[at] == new
-                v[hit] = ov[order[at[hit]]]
-                t[hit] = 1
-                if key[0] == key[1] and not hit.all():
-                    # the pair seen from its other side (see "Orientation" above)
-                    rev = nj * m + ni
-                    at2 = np.minimum(np.searchsorted(old_sorted, rev), old_sorted.size - 1)
-                    hit2 = (~hit) & (old_sorted[at2] == rev)
-                    v[hit2] = self.swap_sign * ov[order[at2[hit2]]]
-                    t[hit2] = 1
+                oi = np.ascontiguousarray(oi, dtype=np.int64)
+                oj = np.ascontiguousarray(oj, dtype=np.int64)
+                ov = np.ascontiguousarray(ov, dtype=self.dtype).reshape(oi.size, self.components)
+                src = sets[key[0]]
+                tgt_ids = sets[key[1]].arrays["id"]
+                mark = np.zeros(b.nnz, np.uint8)  # 1: matched directly, 2: from the other side
+                _restore_rows(_owned_slots(src, oi), oj, ov, b.start, b.index, tgt_ids,
+                              v, t, mark, 1, False)
+                if key[0] == key[1]:
+                    _restore_rows(_owned_slots(src, oj), oi, ov, b.start, b.index, tgt_ids,
+                                  v, t, mark, 2, self.swap_sign < 0)
             self.values[key] = v
             self.touch[key] = t
 
@@ -127,3 +128,69 @@ def _expire(spos, tpos, start, index, values, touch, init, c2):
                     values[k, c] = init[c]
             else:
                 touch[k] = 1
+
+
+def _owned_slots(ps: ParticleSet, ids: np.ndarray) -> np.ndarray:
+    """Owned slot of each id (-1 where absent): a dense id table when the ids are compact
+    (they are numbered from 0 when a set is created), else ``slot_of_ids`` (a sort)."""
+    n = ps.n_local
+    own = ps.arrays["id"][:n]
+    if n == 0 or ids.size == 0:
+        return np.full(ids.size, -1, np.int64)
+    top = int(max(own.max(), ids.max())) + 1
+    if int(min(own.min(), ids.min())) < 0 or top > 8 * (n + ids.size) + 1024:
+        return ps.slot_of_ids(ids)
+    return _dense_slots(own, ids, top)
+
+
+@njit(cache=True)
+def _dense_slots(own, ids, top):
+    table = np.full(top, -1, np.int64)
+    for s in range(own.size):
+        table[own[s]] = s
+    out = np.empty(ids.size, np.int64)
+    for r in range(ids.size):
+        out[r] = table[ids[r]]
+    return out
+
+
+@njit(cache=True)
+def _restore_rows(row_slot, other_id, vals, start, index, tgt_ids, values, touch, mark,
+                  level, negate):
+    """For table row r: every entry of list row ``row_slot[r]`` whose target has id
+    ``other_id[r]`` and that no row matched yet (``mark == 0``: the first row wins, as in a
+    stable sort of the table) takes ``vals[r]`` (negated if ``negate``) and is marked
+    ``level``."""
+    for r in range(row_slot.size):
+        s = row_slot[r]
+        if s < 0 or s >= start.size - 1:
+            continue
+        b = other_id[r]
+        for k in range(start[s], start[s + 1]):
+            if mark[k] == 0 and tgt_ids[index[k]] == b:
+                mark[k] = level
+                touch[k] = 1
+                for c in range(values.shape[1]):
+                    values[k, c] = -vals[r, c] if negate else vals[r, c]
+
+
+@njit(cache=True)
+def _export_touching(start, index, src_ids, tgt_ids, touch, values):
+    """(id_i, id_j, values) of the touching entries, in entry order."""
+    cnt = 0
+    for k in range(touch.size):
+        if touch[k]:
+            cnt += 1
+    idi = np.empty(cnt, np.int64)
+    idj = np.empty(cnt, np.int64)
+    out = np.empty((cnt, values.shape[1]), values.dtype)
+    at = 0
+    for i in range(start.size - 1):
+        for k in range(start[i], start[i + 1]):
+            if touch[k]:
+                idi[at] = src_ids[i]
+                idj[at] = tgt_ids[index[k]]
+                for c in range(values.shape[1]):
+                    out[at, c] = values[k, c]
+                at += 1
+    return idi, idj, out

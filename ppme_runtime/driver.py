@@ -241,9 +241,9 @@ class SimulationBase:
 
     def check(self) -> None:
         if self.parallel:
-            from .mpi import check_finite_collective
-
-            check_finite_collective(self)  # a NaN on any rank stops every rank
+            # mpi.check_finite_collective, bound by go_parallel (an import statement here
+            # cost ~15 us a step on 2 ranks): a NaN on any rank stops every rank
+            self._check_collective(self)
             return
         check_finite(list(self.scene.sets.values()), self.step, self.time, names=self.state)
 

@@ -24,9 +24,10 @@ never split), or at grid-cell boundaries for a set created on a grid.
 - ``migrate(scene, tables)`` (called by ``Scene.rebuild`` after wrapping and removal, before
   ghosts and lists): an owned particle whose position is in another rank's box moves there
   with all its properties and its id, and the rows of every contact table whose first
-  particle it is (contacts are keyed by ids) move with it; then the particle imbalance is
-  measured and, above ``threshold``, the cuts are moved to the new quantiles and the
-  particles migrate once more.
+  particle it is (contacts are keyed by ids) move with it, all in one exchange (with the
+  copies of same-set rows for the ranks that will hold the particle as a ghost); then the
+  particle imbalance is measured and, above ``threshold``, the cuts are moved to the new
+  quantiles and the particles migrate once more.
 
 Per step (``sync_parallel``, ``check_finite_collective``): one small ``Iallreduce`` carries
 every rank's rebuild flag and the verdict of the previous step's non-finite check, while
@@ -45,6 +46,7 @@ bit for bit; grid stencils are bit-identical (same formula, same order).
 from __future__ import annotations
 
 import atexit
+import functools
 import itertools
 import os
 import sys
@@ -57,6 +59,7 @@ import numpy as np
 from numba import njit
 
 from .checks import NonFiniteError, find_nonfinite
+from .contacts import _owned_slots
 from .output import _VTK_TYPES, CSVSeries, atomic_write_text, write_vtu
 from .particles import ParticleSet
 
@@ -284,29 +287,6 @@ def _unpack(ps: ParticleSet, names, rows: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def _alltoallv(comm, blocks: list[np.ndarray], ncols: int, counts=None):
-    """Exchange row blocks (``blocks[r]`` goes to rank r). Returns (rows, rows per source).
-    ``counts`` = (send rows, receive rows) when both sides already know them."""
-    MPI = _MPI()
-    size = comm.Get_size()
-    if counts is None:
-        scount = np.array([b.shape[0] for b in blocks], dtype=np.int64)
-        rcount = np.empty(size, dtype=np.int64)
-        comm.Alltoall(scount, rcount)
-    else:
-        scount, rcount = counts
-    send = np.concatenate(blocks) if blocks else np.empty((0, ncols))
-    send = np.ascontiguousarray(send.reshape(-1, ncols), dtype=np.float64)
-    recv = np.empty((int(rcount.sum()), ncols))
-    sc = (scount * ncols).astype(np.int64)
-    rc = (rcount * ncols).astype(np.int64)
-    sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
-    rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
-    comm.Alltoallv([send, (sc.tolist(), sd.tolist()), MPI.DOUBLE],
-                   [recv, (rc.tolist(), rd.tolist()), MPI.DOUBLE])
-    return recv, rcount
-
-
 def _rows_where(table_block, mask):
     idi, idj, vals = table_block
     return idi[mask], idj[mask], vals[mask]
@@ -356,7 +336,6 @@ class _Refresh:
         self.names = names
         self.bound = bound          # the property arrays the receives write into
         self.packs: list = []
-        self.copies: list = []
         self.reqs: list = []
         self.nbytes = 0
         self.full_nbytes = 0
@@ -390,21 +369,60 @@ class CommTimes:
 
 
 @njit(cache=True)
-def _pack_rows(a, slots, out):
-    """out[g] = a[slots[g]] (rows; a 1-d property is passed as a (cap, 1) view)."""
-    for g in range(slots.size):
-        s = slots[g]
-        for c in range(a.shape[1]):
-            out[g, c] = a[s, c]
+def _pack_refresh(a, send_slots, send_shift, out, self_slots, self_shift, dst, shifted):
+    """A ghost refresh of one property (rows of ``a``; a 1-d property as a (cap, 1) view):
+    out[g] = a[send_slots[g]] for the peers, and my own periodic images
+    a[dst + g] = a[self_slots[g]]; positions (``shifted``) plus their image shifts."""
+    w = a.shape[1]
+    if w == 3:  # 3-d vectors, spelled out: twice as fast as the loop over components
+        _pack_refresh3(a, send_slots, send_shift, out, self_slots, self_shift, dst, shifted)
+    elif shifted:
+        for g in range(send_slots.size):
+            s = send_slots[g]
+            for c in range(w):
+                out[g, c] = a[s, c] + send_shift[g, c]
+        for g in range(self_slots.size):
+            s = self_slots[g]
+            for c in range(w):
+                a[dst + g, c] = a[s, c] + self_shift[g, c]
+    else:
+        for g in range(send_slots.size):
+            s = send_slots[g]
+            for c in range(w):
+                out[g, c] = a[s, c]
+        for g in range(self_slots.size):
+            s = self_slots[g]
+            for c in range(w):
+                a[dst + g, c] = a[s, c]
 
 
 @njit(cache=True)
-def _pack_shifted(a, slots, shift, out):
-    """out[g] = a[slots[g]] + shift[g] (positions of periodic images)."""
-    for g in range(slots.size):
-        s = slots[g]
-        for c in range(a.shape[1]):
-            out[g, c] = a[s, c] + shift[g, c]
+def _pack_refresh3(a, send_slots, send_shift, out, self_slots, self_shift, dst, shifted):
+    """``_pack_refresh`` for rows of 3 components."""
+    if shifted:
+        for g in range(send_slots.size):
+            s = send_slots[g]
+            out[g, 0] = a[s, 0] + send_shift[g, 0]
+            out[g, 1] = a[s, 1] + send_shift[g, 1]
+            out[g, 2] = a[s, 2] + send_shift[g, 2]
+        for g in range(self_slots.size):
+            s = self_slots[g]
+            d = dst + g
+            a[d, 0] = a[s, 0] + self_shift[g, 0]
+            a[d, 1] = a[s, 1] + self_shift[g, 1]
+            a[d, 2] = a[s, 2] + self_shift[g, 2]
+    else:
+        for g in range(send_slots.size):
+            s = send_slots[g]
+            out[g, 0] = a[s, 0]
+            out[g, 1] = a[s, 1]
+            out[g, 2] = a[s, 2]
+        for g in range(self_slots.size):
+            s = self_slots[g]
+            d = dst + g
+            a[d, 0] = a[s, 0]
+            a[d, 1] = a[s, 1]
+            a[d, 2] = a[s, 2]
 
 
 @njit(cache=True)
@@ -464,6 +482,33 @@ def _ghost_hits(pos, n, my_lo, my_hi, dlo, dhi, margin, shifts, signs, box_lo, b
                     out_k[cnt] = k
                     cnt += 1
     return out_r[:cnt], out_i[:cnt], out_k[:cnt]
+
+
+@njit(cache=True)
+def _seen_by(pos, slots, box_lo, box_hi, shifts, margin, owner):
+    """send[r, k]: rank r (not ``owner[k]``) holds an image of owned particle ``slots[k]``
+    in its box widened by margin (``slots[k] < 0``: not owned here, never sent)."""
+    size = box_lo.shape[0]
+    dim = pos.shape[1]
+    send = np.zeros((size, slots.size), np.bool_)
+    for k in range(slots.size):
+        i = slots[k]
+        if i < 0:
+            continue
+        for r in range(size):
+            if r == owner[k]:
+                continue
+            for s in range(shifts.shape[0]):
+                inside = True
+                for a in range(dim):
+                    x = pos[i, a] + shifts[s, a]
+                    if not (x >= box_lo[r, a] - margin and x < box_hi[r, a] + margin):
+                        inside = False
+                        break
+                if inside:
+                    send[r, k] = True
+                    break
+    return send
 
 
 @njit(cache=True)
@@ -559,8 +604,10 @@ class MPIExchange:
         my_lo, my_hi = boxes[self.rank]
         shifts = np.array(self.shifts, dtype=np.float64)
         signs = np.array(self.shift_signs, dtype=np.int64)
-        for set_index, ps in enumerate(sets):
-            w0, c0 = _time.perf_counter(), _time.process_time()
+        # every set's ghost rows travel in one exchange (one count Alltoall, one Alltoallv)
+        w0, c0 = _time.perf_counter(), _time.process_time()
+        prepared, segments = [], []
+        for ps in sets:
             n = ps.n_local
             pos = np.ascontiguousarray(ps.arrays["pos"][:n], dtype=np.float64)
             hit_rank, hit_slot, hit_image = _ghost_hits(
@@ -577,11 +624,16 @@ class MPIExchange:
             names = ["pos", "id", *sorted(ps.ghosted)]
             blocks = [_pack(ps, names, slot_cat[r], shift_cat[r]) for r in range(self.size)]
             ncols = sum(c for _, c in _columns(ps, names))
-            self.times.add("pack", w0, c0)
-            w0, c0 = _time.perf_counter(), _time.process_time()
-            recv, rcount = _alltoallv(self.comm, blocks, ncols)
-            self.times.add("wait_rebuild", w0, c0)
-            self.plans[ps.name] = _GhostPlan(n, slot_cat, shift_cat, scount, rcount, self.rank,
+            prepared.append((n, slot_cat, shift_cat, scount, names))
+            segments.append(("ghosts", ps.name, ncols, blocks))
+        self.times.add("pack", w0, c0)
+        w0, c0 = _time.perf_counter(), _time.process_time()
+        received, rcounts = self._exchange_segments(segments)
+        self.times.add("wait_rebuild", w0, c0)
+        for set_index, (ps, (n, slot_cat, shift_cat, scount, names), recv) in enumerate(
+                zip(sets, prepared, received)):
+            self.plans[ps.name] = _GhostPlan(n, slot_cat, shift_cat, scount,
+                                             rcounts[:, set_index].copy(), self.rank,
                                              tag=1000 + 64 * set_index)
             self._account(ps, names, int(scount.sum()))
             k = recv.shape[0]
@@ -611,12 +663,10 @@ class MPIExchange:
         ref = plan.requests.get(key)
         if ref is None or not ref.valid(ps, plan):
             ref = self._prepare(ps, plan, key)
-        for fn, args in ref.packs:
+        for fn, args in ref.packs:  # also copies my own periodic images
             fn(*args)
         if ref.reqs:
             _MPI().Prequest.Startall(ref.reqs)
-        for fn, args in ref.copies:
-            fn(*args)
         self.ghost_bytes += ref.nbytes
         self.full_ghost_bytes += ref.full_nbytes
         self.times.add("pack", w0, c0)
@@ -647,18 +697,12 @@ class MPIExchange:
             rows = arr if arr.ndim == 2 else arr.reshape(-1, 1)
             tag = plan.tag + all_names.index(nm)
             buf = np.empty((plan.send_slots.size, rows.shape[1]), dtype=rows.dtype)
-            if nm == "pos":
-                if buf.shape[0]:
-                    ref.packs.append((_pack_shifted, (rows, plan.send_slots, plan.send_shift, buf)))
-                if k:
-                    ref.copies.append((_pack_shifted, (rows, plan.self_slots, plan.self_shift,
-                                                       rows[plan.self_dst:plan.self_dst + k])))
-            else:
-                if buf.shape[0]:
-                    ref.packs.append((_pack_rows, (rows, plan.send_slots, buf)))
-                if k:
-                    ref.copies.append((_pack_rows, (rows, plan.self_slots,
-                                                    rows[plan.self_dst:plan.self_dst + k])))
+            if buf.shape[0] or k:
+                # one call per property: the rows for the peers and my own periodic images
+                # (a numba dispatch costs about as much as packing a few hundred rows)
+                ref.packs.append((_pack_refresh, (rows, plan.send_slots, plan.send_shift, buf,
+                                                  plan.self_slots, plan.self_shift,
+                                                  plan.self_dst, nm == "pos")))
             for p_i, r in enumerate(plan.peers):
                 if plan.rcount[r]:
                     at = n + int(plan.recv_off[r])
@@ -757,50 +801,77 @@ class MPIExchange:
         return tables
 
     def _migrate_once(self, scene, tables: dict) -> dict:
-        # a table may hold copies of rows another rank owns (see _migrate_tables): drop
-        # them, the owner sends fresh copies where they are needed
-        tables = {cname: {key: _rows_where(t, scene.sets[key[0]].slot_of_ids(t[0]) >= 0)
+        """One migration under the current cuts, in one count exchange and one
+        ``Alltoallv`` for everything: the particles of every set (all properties and ids),
+        the contact rows that follow their first particle i, and the copies of same-set
+        rows for the ranks that will hold i as a ghost (see ``_table_rows``)."""
+        # a table may hold copies of rows another rank owns: drop them, the owner sends
+        # fresh copies where they are needed
+        tables = {cname: {key: _rows_where(t, _owned_slots(scene.sets[key[0]], t[0]) >= 0)
                           for key, t in table.items()} for cname, table in tables.items()}
+        size, me = self.size, self.rank
+        segments = []   # (kind, what, width, [rows for each destination])
         leaving: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        moving = []
         for ps in scene.sets.values():
             if ps.grid_shape is not None:
                 continue  # a grid set keeps its block (its points never change owner)
             n = ps.n_local
             owner = self.decomp.owner(ps.arrays["pos"][:n])
-            go = owner != self.rank
+            go = owner != me
             names = ["pos", "id", *ps.props]
-            blocks = []
-            for r in range(self.size):
-                sel = np.flatnonzero(owner == r) if r != self.rank else np.zeros(0, np.int64)
-                blocks.append(_pack(ps, names, sel))
             ncols = sum(c for _, c in _columns(ps, names))
-            recv, _ = _alltoallv(self.comm, blocks, ncols)
+            blocks = [_pack(ps, names, np.flatnonzero(owner == r)) if r != me and go.any()
+                      else np.empty((0, ncols)) for r in range(size)]
+            segments.append(("set", ps.name, ncols, blocks))
             ids_out = ps.arrays["id"][:n][go]
             order = np.argsort(ids_out, kind="stable")
             leaving[ps.name] = (ids_out[order], owner[go][order])
+            moving.append((ps, go, names))
+        kept = self._table_rows(scene, tables, leaving, segments)
+        recv, _ = self._exchange_segments(segments)
+        for (ps, go, names), got in zip(moving, recv):
             self.migrated += int(go.sum())
             ps.remove(go, count_as_removed=False)
-            if recv.shape[0]:
-                vals = _unpack(ps, names, recv)
+            if got.shape[0]:
+                vals = _unpack(ps, names, got)
                 ps.add(vals.pop("pos"), ids=vals.pop("id"), **vals)
-        return self._migrate_tables(scene, tables, leaving)
+        out: dict = {}
+        got = recv[len(moving):]  # two segments per block: rows for i's owner, copies
+        for b, (cname, key, cs, own, copies) in enumerate(kept):
+            rows = np.concatenate([own, got[2 * b], copies, got[2 * b + 1]])
+            out.setdefault(cname, {})[key] = (
+                np.ascontiguousarray(rows[:, 0]).view(np.int64).copy(),
+                np.ascontiguousarray(rows[:, 1]).view(np.int64).copy(),
+                rows[:, 2:].astype(cs.dtype))
+        for cname in scene.contacts:
+            out.setdefault(cname, {})
+        return out
 
-    def _migrate_tables(self, scene, tables: dict, leaving: dict) -> dict:
+    def _table_rows(self, scene, tables: dict, leaving: dict, segments: list) -> list:
         """Contact rows follow their first particle i (the owned side of the pair). A row of
-        a same-set block is also copied to every rank that gets i as a ghost: in a half
-        list a pair that straddles a cut is listed from both sides, so the owner of j may
-        need the state of (i, j) seen from the other side (``ContactState.remap``)."""
-        out = {}
+        a same-set block is also copied to every other rank whose box widened by the ghost
+        margin holds an image of i (computed here, from i's position, by the rank that
+        sends the row): in a half list a pair that straddles a cut is listed from both
+        sides, so the owner of j may need the state of (i, j) seen from the other side
+        (``ContactState.remap``). Appends two segments per block (rows for i's owner, the
+        copies) and returns, per block, the rows and copies this rank keeps. The order of
+        rows in a table does not matter: a pair's key is in it once."""
+        size, me = self.size, self.rank
+        boxes = [self.decomp.box(r) for r in range(size)]
+        box_lo = np.array([bx[0] for bx in boxes], dtype=np.float64)
+        box_hi = np.array([bx[1] for bx in boxes], dtype=np.float64)
+        shifts = np.array(self.shifts, dtype=np.float64)
+        kept = []
         for cname in sorted(scene.contacts):
             cs = scene.contacts[cname]
             table = tables.get(cname) or {}
-            new_table = {}
+            comps = cs.components
             for key in sorted(cs.nlist.blocks):
-                comps = cs.components
                 idi, idj, vals = table.get(key, (np.zeros(0, np.int64), np.zeros(0, np.int64),
                                                  np.zeros((0, comps), cs.dtype)))
                 lids, ldest = leaving.get(key[0], (np.zeros(0, np.int64), np.zeros(0, np.int64)))
-                dest = np.full(idi.size, self.rank, dtype=np.int64)
+                dest = np.full(idi.size, me, dtype=np.int64)
                 if lids.size and idi.size:
                     at = np.minimum(np.searchsorted(lids, idi), lids.size - 1)
                     hit = lids[at] == idi
@@ -809,37 +880,52 @@ class MPIExchange:
                 rows[:, 0] = idi.astype(np.int64).view(np.float64)
                 rows[:, 1] = idj.astype(np.int64).view(np.float64)
                 rows[:, 2:] = np.asarray(vals, np.float64).reshape(idi.size, comps)
-                blocks = [rows[(dest == r) & (r != self.rank)] for r in range(self.size)]
-                recv, _ = _alltoallv(self.comm, blocks, 2 + comps)
-                self.contacts_migrated += int((dest != self.rank).sum())
-                keep = np.concatenate([rows[dest == self.rank], recv])
-                if key[0] == key[1] and self.size > 1:
-                    keep = np.concatenate([keep, self._copy_to_ghost_ranks(scene, key[0], keep)])
-                new_table[key] = (np.ascontiguousarray(keep[:, 0]).view(np.int64).copy(),
-                                  np.ascontiguousarray(keep[:, 1]).view(np.int64).copy(),
-                                  keep[:, 2:].astype(cs.dtype))
-            out[cname] = new_table
-        return out
+                self.contacts_migrated += int((dest != me).sum())
+                segments.append(("rows", key, 2 + comps,
+                                 [rows[dest == r] if r != me else rows[:0] for r in range(size)]))
+                copy_to = np.zeros((size, idi.size), np.bool_)
+                if key[0] == key[1] and size > 1 and idi.size:
+                    ps = scene.sets[key[0]]
+                    copy_to = _seen_by(ps.arrays["pos"], _owned_slots(ps, idi), box_lo, box_hi,
+                                       shifts, float(scene.margin), dest)
+                segments.append(("copies", key, 2 + comps,
+                                 [rows[copy_to[r]] if r != me else rows[:0]
+                                  for r in range(size)]))
+                kept.append((cname, key, cs, rows[dest == me], rows[copy_to[me]]))
+        return kept
 
-    def _copy_to_ghost_ranks(self, scene, set_name: str, rows: np.ndarray) -> np.ndarray:
-        """Send each row (whose first particle I now own) to the ranks whose box widened by
-        the ghost margin holds an image of that particle; returns the copies I receive."""
-        ps = scene.sets[set_name]
-        ids = np.ascontiguousarray(rows[:, 0]).view(np.int64)
-        slots = ps.slot_of_ids(ids)
-        pos = ps.arrays["pos"][np.maximum(slots, 0)]
-        margin = scene.margin
-        send = np.zeros((self.size, rows.shape[0]), bool)
-        for r in range(self.size):
-            if r == self.rank:
-                continue
-            lo, hi = self.decomp.box(r)
-            for s in self.shifts:
-                x = pos + s
-                send[r] |= np.all((x >= lo - margin) & (x < hi + margin), axis=1)
-        send &= slots >= 0
-        recv, _ = _alltoallv(self.comm, [rows[send[r]] for r in range(self.size)], rows.shape[1])
-        return recv
+    def _exchange_segments(self, segments: list) -> tuple[list[np.ndarray], np.ndarray]:
+        """Send ``segments[s][3][r]`` (rows of width ``segments[s][2]``) to rank r for every
+        segment in one ``Alltoall`` of the row counts and one ``Alltoallv``; returns per
+        segment the rows received, in source rank order, and the row counts received
+        (source rank x segment)."""
+        MPI = _MPI()
+        size = self.size
+        if not segments:
+            return [], np.zeros((size, 0), np.int64)
+        widths = np.array([seg[2] for seg in segments], dtype=np.int64)
+        scount = np.array([[seg[3][r].shape[0] for seg in segments] for r in range(size)],
+                          dtype=np.int64).reshape(size, len(segments))
+        rcount = np.empty_like(scount)
+        self.comm.Alltoall(scount, rcount)
+        send = np.concatenate([seg[3][r].reshape(-1) for r in range(size) for seg in segments]
+                              + [np.zeros(0)])
+        recv = np.empty(int((rcount * widths).sum()))
+        sc = (scount * widths).sum(axis=1)
+        rc = (rcount * widths).sum(axis=1)
+        sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
+        rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
+        self.comm.Alltoallv([send, (sc.tolist(), sd.tolist()), MPI.DOUBLE],
+                            [recv, (rc.tolist(), rd.tolist()), MPI.DOUBLE])
+        parts = [[] for _ in segments]
+        at = 0
+        for src in range(size):
+            for k, w in enumerate(widths):
+                m = int(rcount[src, k]) * int(w)
+                parts[k].append(recv[at:at + m].reshape(-1, int(w)))
+                at += m
+        return [np.concatenate(p) if p else np.zeros((0, int(w)))
+                for p, w in zip(parts, widths)], rcount
 
     # ------------------------------------------------------------------ load balance
     def measure_imbalance(self, scene) -> float:
@@ -851,7 +937,9 @@ class MPIExchange:
         """Owned particles of the mobile sets per rank (what the step's cost follows)."""
         mine = sum(ps.n_local for ps in scene.sets.values() if not ps.immobile) or \
             sum(ps.n_local for ps in scene.sets.values())
-        return np.asarray(self.comm.allgather(int(mine)), dtype=float)
+        out = np.empty(self.size)
+        self.comm.Allgather(np.array([float(mine)]), out)  # a buffer, not a pickle
+        return out
 
     def _rebalanced(self, scene) -> Decomposition:
         """New cuts at the quantiles of all ranks' mobile particles (same dims)."""
@@ -1147,9 +1235,27 @@ def go_parallel(sim, comm, threshold: float | None = None) -> MPIExchange:
     sim.ops._stamp.clear()
     if scene.lists:
         scene.rebuild(tables)
+    _bind_step_calls(sim)
     sim.seed(sim.seed_base + rank)  # independent streams for random numbers in the timeloop
     _abort_on_uncaught_exception(comm)
     return ex
+
+
+def _bind_step_calls(sim) -> None:
+    """``SimulationBase`` reaches this module's per-step calls (``_sync``, ``check``) through
+    an import statement in the method, which after a step's kernels (cold caches) costs
+    ~15-20 us each: a tenth of a DEM step on two ranks. Bind them to the instance instead
+    (``_sync`` only where the class does not override it)."""
+    from .driver import SimulationBase
+
+    sim._check_collective = check_finite_collective
+    if type(sim)._sync is SimulationBase._sync and sim.scene.lists:
+        sim._sync = functools.partial(_sync_step, sim)
+
+
+def _sync_step(sim) -> None:
+    """``SimulationBase._sync`` on ranks, for a scene with neighbour lists."""
+    sync_parallel(sim)
 
 
 def _slab_halo_rows(ps: ParticleSet, domain, offset, lshape) -> dict[str, np.ndarray]:
@@ -1315,7 +1421,7 @@ def sync_parallel(sim) -> bool:
     pending = getattr(ex, "pending_check", None)
     if pending is not None and pending.request is not None:
         settle_checks(sim)  # one with its own reduction in flight (not made by a list scene)
-    local = sc.needs_rebuild(reduce=False)
+    # the ghost messages first: they travel while this rank tests its rebuild criterion
     reqs = []
     names = ex.sync_names
     for ps in sc.sets.values():
@@ -1324,6 +1430,7 @@ def sync_parallel(sim) -> bool:
             if key is None:
                 key = names[ps.name] = ("pos",) + tuple(sorted(ps.ghosted))
             reqs += ex.start_update(ps, key)
+    local = sc.needs_rebuild(reduce=False)
     pending = ex.pending_check
     ex.pending_check = None
     buf, out = _flags(ex)

@@ -103,6 +103,8 @@ def main(argv=None) -> int:
                     help="raise an error on rank --nan-rank only, at this step")
     ap.add_argument("--threshold", type=float, default=None, help="rebalance threshold")
     ap.add_argument("--timing", action="store_true", help="time the steps only")
+    ap.add_argument("--warmup", type=int, default=0,
+                    help="with --timing: steps run before the timed ones")
     a = ap.parse_args(argv)
 
     comm = None
@@ -153,8 +155,19 @@ def main(argv=None) -> int:
     if a.pidfile:
         Path(f"{a.pidfile}.{rank}").write_text(str(os.getpid()))
     error = ""
+    if a.timing and a.warmup:
+        # the first calls of each kernel load it from numba's cache (~20 ms per process, or
+        # compile it if the cache is stale): compilation, not stepping. The timed steps
+        # follow a few steps and one rebuild (collective; the cycle's rebuild kernels load,
+        # the physics is unchanged), on 1 and N ranks alike (bench/scaling.py)
+        sim.run(a.warmup)
+        if sim.scene is not None and sim.scene.lists:
+            sim.scene.rebuild()
     times = getattr(sim.scene.exchange, "times", None)
     times0 = times.as_dict() if times is not None else {"wall": {}, "cpu": {}}
+    COUNTERS = ("ghost_bytes", "full_ghost_bytes", "migrated", "contacts_migrated", "rebalances")
+    # with --timing the traffic counters cover the timed steps only (not the warm-up)
+    counters0 = {k: int(getattr(sim.scene.exchange, k, 0)) if a.timing else 0 for k in COUNTERS}
     t0 = time.perf_counter()
     c0 = time.process_time()
     try:
@@ -187,8 +200,7 @@ def main(argv=None) -> int:
     n = ps.n_local
     final = {name: ps.arrays[name][:n].copy() for name in ["id", "pos", *ps.props]}
     ex = sim.scene.exchange
-    stats = {k: int(getattr(ex, k, 0)) for k in ("ghost_bytes", "full_ghost_bytes", "migrated",
-                                                  "contacts_migrated", "rebalances")}
+    stats = {k: int(getattr(ex, k, 0)) - counters0[k] for k in COUNTERS}
     stats["rebuilds"] = sim.scene.rebuilds
     stats["cpu"] = cpu
     stats["wall"] = wall
