@@ -529,6 +529,17 @@ def bench_generated(scene: str, steps: int, quick: bool) -> dict:
                 same.step()
             same_steps = dict(numpy_rate=n * steps / (cpu() - t0), ours_rate=rates[0],
                               max_dU=float(np.abs(sim.scene["c"].local("U") - same.U.reshape(-1)).max()))
+            # the opt-in flush_subnormals (FTZ|DAZ inside the sweep only, not IEEE): a second
+            # run over the same steps from the same state, printed next to the IEEE figure
+            ftz = load_module(module_src, f"bench_{scene}_ftz").Simulation()
+            ftz.flush_subnormals = True
+            ftz.run(3)
+            t0 = cpu()
+            for _ in range(steps):
+                ftz.step_once()
+            same_steps["ftz_rate"] = n * steps / (cpu() - t0)
+            same_steps["ftz_dUV"] = max(float(np.abs(ftz.scene["c"].local(q) - sim.scene["c"].local(q)).max())
+                                        for q in ("U", "V"))
     every = len(rates) * steps / max(sim.scene.rebuilds - r0, 1)
     return {"scene": scene, "n": n, "rate": max(rates), "steps": steps,
             "half": any(nl.half for nl in sim.scene.lists.values()), "rebuild_every": every,
@@ -610,6 +621,9 @@ def main(argv=None):
             print(f"       same steps (3..{3 + g['steps']}) as numpy, from the same state: "
                   f"{m['ours_rate'] / m['numpy_rate']:.1f}x numpy ({m['ours_rate']:.3e} vs "
                   f"{m['numpy_rate']:.3e}), max |ΔU| = {m['max_dU']:.1e}")
+            print(f"       opt-in flush_subnormals (FTZ|DAZ, `ppme run --flush-subnormals`; not IEEE), "
+                  f"same steps: {m['ftz_rate'] / m['numpy_rate']:.1f}x numpy ({m['ftz_rate']:.3e}), "
+                  f"max |ΔU|, |ΔV| vs the IEEE run = {m['ftz_dUV']:.1e}")
     if a.lammps:
         for line in bench_lammps(5 if q else 20, 50 if q else 500, 3 if q else 12, 50 if q else 1000):
             print(line)

@@ -116,6 +116,10 @@ def main(argv=None, prog: str = "ppme run") -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--accuracy", action="store_true", help="use ppme-opt's accuracy rewrites")
     ap.add_argument("--ranks", type=int, default=None, help="run on N MPI ranks via mpiexec")
+    ap.add_argument("--flush-subnormals", action="store_true",
+                    help="opt-in, not IEEE: grid sweeps (one rank, x86-64) treat values below "
+                         "2.2e-308 as 0 (FTZ|DAZ), which avoids slow subnormal arithmetic; "
+                         "see docs/codegen.md")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--no-png", action="store_true")
     try:
@@ -154,6 +158,12 @@ def main(argv=None, prog: str = "ppme run") -> int:
     except (SceneSetupError, ValueError) as e:
         say(f"ppme run: {a.file}: cannot set up the scene: {e}", file=sys.stderr)
         return 1
+    if a.flush_subnormals:
+        from ppme_runtime import fpenv
+
+        if not fpenv.SUPPORTED:
+            say("ppme run: --flush-subnormals needs x86-64; the run stays IEEE", file=sys.stderr)
+        sim.flush_subnormals = True
     steps = a.steps if a.steps is not None else sim.default_steps()
     setup = time.perf_counter() - t0
     n_particles = sum(ps.n_local for ps in sim.scene.sets.values() if not ps.immobile)

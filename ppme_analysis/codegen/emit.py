@@ -37,6 +37,19 @@ MATH = {
     "fabs": "abs", "floor": "math.floor", "ceil": "math.ceil",
 }
 
+# what a PairSplit body may call: pure functions that LLVM runs on several pairs at once
+# (numba has no vector libm here: exp, log, pow... stay one pair at a time, unsplit)
+_SPLIT_CALLS = frozenset({"sqrt", "abs", "fabs", "vec", "dot", "cross", "norm", "normalize",
+                          "min", "max", "fma"})
+
+
+def _small_int_power(ex) -> bool:
+    """An exponent that ExprEmitter._power writes as products."""
+    if isinstance(ex, ir.Unary) and ex.op == "-":
+        ex = ex.operand
+    return isinstance(ex, ir.Num) and ex.unit is None and float(ex.value).is_integer() \
+        and abs(float(ex.value)) <= 4
+
 
 class CodegenError(Exception):
     def __init__(self, node: ir.Node | None, message: str):
@@ -106,6 +119,61 @@ class Binding:
 
 
 @dataclass
+class PairSplit:
+    """A neighbour loop's body written between two passes (ModuleGen._pair_split): the
+    neighbour's properties are read from rows gathered before it (``_g_*``), the particle's
+    from locals loaded before it (``_p_*``), and each accumulation ``p.X += v`` stores v in
+    a row (``_a_*``, 0 where the body does not reach it) that a pass after it adds to p and,
+    with Newton's third law, to q. The body then reads and writes contiguous rows only:
+    numba (LLVM) runs it on several pairs at once (SIMD)."""
+
+    key: str
+    source: Binding
+    target: Binding
+    accs: dict  # id(Assign) -> (property, its Assign), in statement order
+    max_row: str
+    alloc: Lines  # the kernel's lines: the rows are allocated once, at its start
+    gathered: dict = field(default_factory=dict)  # property -> (row names, loads)
+    loaded: dict = field(default_factory=dict)  # property -> (local names, loads)
+    acc_names: dict = field(default_factory=dict)  # id(Assign) -> local names
+
+    def _names(self, em: "ExprEmitter", stem: str, prop: str, vector: bool) -> list[str]:
+        base = f"{stem}_{ascii_name(prop)}"
+        names = [f"{base}_{a}_{self.key}" for a in range(em.gen.dim)] if vector \
+            else [f"{base}_{self.key}"]
+        em.namer.used.update(names)
+        return names
+
+    def read(self, em: "ExprEmitter", b: Binding, prop: str) -> V | None:
+        vector = em.gen.is_vector_prop(b.set, prop)
+        if b == self.target:
+            if prop not in self.gathered:
+                arr = em.array(b.set, prop)
+                rows = self._names(em, "_g", prop, vector)
+                loads = [f"{arr}[j, {a}]" for a in range(len(rows))] if vector else [f"{arr}[j]"]
+                self.gathered[prop] = (rows, loads)
+                for r in rows:
+                    self.alloc.lines.insert(0, f"    {r} = np.empty({self.max_row})")
+            return V([f"{r}[_q_{self.key}]" for r in self.gathered[prop][0]], vector)
+        if b == self.source:
+            if prop not in self.loaded:
+                arr = em.array(b.set, prop)
+                names = self._names(em, "_p", prop, vector)
+                loads = [f"{arr}[i, {a}]" for a in range(len(names))] if vector else [f"{arr}[i]"]
+                self.loaded[prop] = (names, loads)
+            return V(list(self.loaded[prop][0]), vector)
+        return None
+
+    def accumulate(self, em: "ExprEmitter", s: ir.Assign) -> None:
+        v = em.expr(s.value)
+        names = self.acc_names[id(s)]
+        if len(names) > 1 and not v.vector:
+            v = em.vec_of(v)
+        for n, c in zip(names, v.comps):
+            em.lines.add(f"{n} = {c}")
+
+
+@dataclass
 class Args:
     """A kernel's arguments: name in the kernel → Python expression in the driver."""
 
@@ -123,10 +191,11 @@ class Kernel:
     args: Args
     body: Lines
     returns: str | None = None
+    decorator: str = KERNEL_DECORATOR
 
     def source(self) -> str:
         params = ", ".join(self.args.items)
-        out = [KERNEL_DECORATOR, f"def {self.name}({params}):"]
+        out = [self.decorator, f"def {self.name}({params}):"]
         if self.doc:
             out.append(f'    """{self.doc}"""')
         out.append(self.body.text() or "    pass")
@@ -160,6 +229,7 @@ class ExprEmitter:
         self.half_reaction: dict[int, tuple] = {}
         self.pair_buffers: set[str] = set()  # neighbour loops' scratch rows in this kernel
         self.pair_mode: str | None = None  # how neighbour loops are written (neighbour_loop)
+        self.split: PairSplit | None = None  # a pair body written as compute between passes
         self.where_called: str | None = None  # the driver method calling this kernel
         # kernels name their locals on their own, so equal loops give equal kernels
         self.namer = Namer() if args is not None else gen.namer
@@ -225,6 +295,10 @@ class ExprEmitter:
         cached = self.cached.get((b.set, b.index, prop))
         if cached is not None:
             return cached
+        if self.split is not None:
+            v = self.split.read(self, b, prop)
+            if v is not None:
+                return v
         arr = self.array(b.set, prop)
         if self.gen.is_vector_prop(b.set, prop):
             return V([f"{arr}[{b.index}, {a}]" for a in range(self.gen.dim)], True)
@@ -489,6 +563,9 @@ class ExprEmitter:
         self._assign(s)
 
     def _assign(self, s: ir.Assign) -> None:
+        if self.split is not None and id(s) in self.split.accs:
+            self.split.accumulate(self, s)
+            return
         target = self._target(s.target)
         if target is None:
             self.lines.add("pass  # property never read: not allocated")
@@ -593,6 +670,7 @@ class ModuleGen:
         self.prime_lines = Lines(2)
         self.inline_stencil = False
         self.sweeps: list[tuple[str, tuple[str, ...]]] = []  # grid sweeps: (set, properties)
+        self.flush_kernels = 0  # grid sweeps that take the opt-in flush_subnormals (fpenv)
         self._analyse_symmetry()
         self.hoist_values: list[tuple[ir.Expr, str, V]] = []
 
@@ -963,6 +1041,11 @@ class ModuleGen:
                 # the entry (for its contact state) or straight the target slot
                 em.lines.add(f"{sel}[{nsel}] = {f'k_{key}' if contacts else 'j'}")
                 em.lines.add(f"{nsel} += np.int64(_in_{key})")
+            accs = None if contacts else self._split_accumulations(s, outer, t)
+            if accs is not None:
+                max_row = em.args.add(f"nb_maxrow_{key}", f"{blk}.max_row")
+                self._pair_split(em, s, outer, t, nl, key, sel, nsel, accs, max_row)
+                continue
             em.lines.add(f"for _q_{key} in range({nsel}):")
             with em.lines.indent():
                 if contacts:
@@ -976,6 +1059,134 @@ class ModuleGen:
                     em.contacts[c.name] = (arr, f"k_{key}")
                 self._pair_body(em, s, outer, t, nl)
                 em.contacts = saved_contacts
+
+    def _double_prop(self, set_name: str, prop: str) -> bool:
+        """A float64 property (what PairSplit's rows hold)."""
+        if prop == "pos":
+            return True
+        p = self.props[set_name].get(prop)
+        return p is not None and not (p.type and (p.type.kind == "integer"
+                                                  or p.type.precision == "single"))
+
+    def _split_accumulations(self, s: ir.Foreach, outer: Binding, t: str) -> dict | None:
+        """{id(Assign): (property, Assign)} when a neighbour loop's body can be written as
+        gather, compute, scatter (PairSplit), else None: the body only computes (lets,
+        ifs, locals, arithmetic, math functions) and adds to properties of p, each by one
+        statement, none of them read in the body (so deferring the sums to the pass after
+        it changes no value), and every property it touches is a float64."""
+        accs: dict = {}
+        targets: set[int] = set()
+        for n in self._walk(s.body):
+            if isinstance(n, (ir.Diff, ir.Reduction)) or (
+                    isinstance(n, ir.Stmt) and not isinstance(n, (ir.Let, ir.Assign, ir.If))):
+                return None
+            if isinstance(n, ir.Call) and (n.func in self.externs or n.func not in _SPLIT_CALLS):
+                return None  # random draws, extern functions, libm calls (not SIMD here)
+            if isinstance(n, ir.BinOp) and n.op == "^" and not _small_int_power(n.right):
+                return None  # a pow call
+            if not isinstance(n, ir.Assign):
+                continue
+            tg = n.target
+            if isinstance(tg, ir.Name):
+                if getattr(tg.ann.get("symbol"), "kind", None) == "contact":
+                    return None
+                continue
+            if not (isinstance(tg, ir.Attr) and isinstance(tg.value, ir.Name)
+                    and tg.value.id == s.neighbours_of and n.op in ("+=", "-=")):
+                return None
+            targets.add(id(tg))
+            if n.ann.get("dead"):
+                continue
+            prop = tg.attr
+            if prop == "pos" or prop not in self.allocated(outer.set) \
+                    or any(prop == p for p, _ in accs.values()):
+                return None
+            accs[id(n)] = (prop, n)
+        summed = {p for p, _ in accs.values()}
+        for n in self._walk(s.body):
+            if isinstance(n, ir.Attr) and isinstance(n.value, ir.Name) and id(n) not in targets \
+                    and n.value.id in (s.var, s.neighbours_of):
+                if n.attr in summed:
+                    return None
+                if not self._double_prop(t if n.value.id == s.var else outer.set, n.attr):
+                    return None
+        if not accs or not all(self._double_prop(outer.set, p) for p in summed):
+            return None
+        return accs
+
+    def _pair_split(self, em: ExprEmitter, s: ir.Foreach, outer: Binding, t: str,
+                    nl: ir.Neighbours, key: str, sel: str, nsel: str, accs: dict,
+                    max_row: str) -> None:
+        """The selected pairs in three passes (PairSplit): gather the neighbours' values,
+        the body (SIMD: rows in, rows out), then add the stored terms to p and, by
+        Newton's third law, to q: the same terms added in the same order as the one-pass
+        loop (a pair the body does not reach adds 0.0)."""
+        L = em.lines
+        src, tgt = Binding(outer.set, "i"), Binding(t, "j")
+        sp = PairSplit(key, src, tgt, accs, max_row, L)
+        rows_of = {}
+        for aid, (prop, _) in accs.items():
+            vector = self.is_vector_prop(outer.set, prop)
+            sp.acc_names[aid] = sp._names(em, "_s", prop, vector)
+            rows_of[aid] = sp._names(em, "_a", prop, vector)
+            for r in rows_of[aid]:
+                L.lines.insert(0, f"    {r} = np.empty({max_row})")
+        body = Lines(L.level + 1)
+        em.lines, em.split = body, sp
+        for names in sp.acc_names.values():
+            for n in names:
+                body.add(f"{n} = 0.0")
+        self._pair_body(em, s, outer, t, nl)
+        for aid, names in sp.acc_names.items():
+            for n, r in zip(names, rows_of[aid]):
+                body.add(f"{r}[_q_{key}] = {n}")
+        em.lines, em.split = L, None
+        for names, loads in sp.loaded.values():
+            for n, ld in zip(names, loads):
+                L.add(f"{n} = {ld}")
+        if sp.gathered:
+            L.add(f"for _q_{key} in range({nsel}):")
+            with L.indent():
+                L.add(f"j = {sel}[_q_{key}]")
+                for rows, loads in sp.gathered.values():
+                    for r, ld in zip(rows, loads):
+                        L.add(f"{r}[_q_{key}] = {ld}")
+        L.add(f"for _q_{key} in range({nsel}):")
+        L.lines.extend(body.lines)
+        half: dict = {}
+        if t == outer.set and self.is_half(s, nl):
+            half = self.loop_symmetry[id(s)].accumulations
+            n_owned = em.args.add(f"n_{ascii_name(t)}", f"S[{t!r}].n_local")
+        L.add(f"for _q_{key} in range({nsel}):")
+        with L.indent():
+            L.add(f"j = {sel}[_q_{key}]")
+            for aid, (prop, node) in accs.items():
+                vals = [f"{r}[_q_{key}]" for r in rows_of[aid]]
+                observed = self.observation_only().get(aid)
+                guard = contextlib.nullcontext()
+                if observed is not None:
+                    flag = em.args.add(f"obs_{ascii_name(observed)}",
+                                       self.observe_flag(observed, em.where_called))
+                    L.add(f"if {flag}:  # read by `every` blocks only: on their steps")
+                    guard = L.indent()
+                with guard:
+                    for tc, c in zip(em.prop(src, prop, node).comps, vals):
+                        L.add(f"{tc} {node.op} {c}")
+                    parity = half.get(aid)
+                    if parity is None:
+                        continue
+                    sign = "" if parity > 0 else "-"
+                    mirrored = [f"{qc} {node.op} {sign}{c}"
+                                for qc, c in zip(em.prop(tgt, prop, node).comps, vals)]
+                    if prop in self.ghosted(t):
+                        # a ghost copy that neighbours read must keep its owner's value
+                        L.add(f"if j < {n_owned}:")
+                        with L.indent():
+                            for m in mirrored:
+                                L.add(m)
+                    else:
+                        for m in mirrored:
+                            L.add(m)
 
     def _contact_args(self, em: ExprEmitter, c, source: str, target: str, key: str):
         """The kernel arguments of one contact state on a (source, target) block: its
@@ -1462,6 +1673,9 @@ class ModuleGen:
         euler: out = y0 + a k."""
         k, _ = self.new_kernel(f"{method}_row_{s.set}", f"line {eqs[0].span.line}: {method} {s.set}, "
                                                         "one grid row of one stage")
+        # inlined by numba into the sweep's one call site: no call, and no reference counts
+        # for the arrays it is given (LLVM declined to inline it once it took 5 arrays)
+        k.decorator = KERNEL_DECORATOR[:-1] + ', inline="always")'
         em = GridRowEmitter(self, k.body, k.args, s.set)
         em.outer = self._visible(driver)
         em.reserve_outer()
@@ -1503,11 +1717,14 @@ class ModuleGen:
             r = em.namer.fresh(f"_k_{ascii_name(eq.target)}")
             body.add(f"{r} = {v.s}")
             results.append((ascii_name(eq.target), r))
-        # the arguments: mode, the arrays (WS: every row of the integrated properties, in the
-        # sweep's workspace; G_*: the other properties read), then one row index per use
-        # (operands: rows r-1, r, r+1; other reads: row r; each equation's y0, (rk4) acc and
-        # out rows). Few array arguments: each costs an atomic refcount per call.
+        # the arguments: mode, the arrays (WS: the sweep's workspace, stage rows and acc; S_*:
+        # where an integrated property's rows r-1, r, r+1 are read, the scene's matrix in stage
+        # 1 and WS after; Y_*: where its y0 row is, updated in place by the last stage; G_*: the
+        # other properties read), then one row index per use (operands: rows r-1, r, r+1; other
+        # reads: row r; each equation's y0, (rk4) acc and out rows). Few array arguments: each
+        # costs an atomic refcount per call.
         state_ascii = {t for t, _ in results}
+        read_ascii = {ascii_name(pr) for pr in em.row_props()}
         views = []
         for prop in em.row_props():
             p = ascii_name(prop)
@@ -1517,6 +1734,11 @@ class ModuleGen:
         others = [ascii_name(pr) for pr in em.row_props() if ascii_name(pr) not in state_ascii]
         passthrough = dict(k.args.items)
         k.args.items = {"mode": "", "rk_a": "", "ny": "", "WS": ""}
+        for t, _ in results:
+            if t in read_ascii:
+                k.args.items[f"S_{t}"] = ""
+        for t, _ in results:
+            k.args.items[f"Y_{t}"] = ""
         for o_ in others:
             k.args.items[f"G_{o_}"] = ""
         for v_ in views:
@@ -1574,11 +1796,15 @@ class ModuleGen:
                             L.add(ln)
         import re
 
-        row_ref = re.compile(r"\b(?:rm|rc|rp|y0|acc|out)_(\w+)\[")
+        row_ref = re.compile(r"\b(rm|rc|rp|y0|acc|out)_(\w+)\[")
 
         def to_row(m_) -> str:
-            arr = "WS" if m_.group(1) in state_ascii else f"G_{m_.group(1)}"
-            return f"{arr}[j_{m_.group(0)[:-1]}, "
+            use, prop = m_.group(1), m_.group(2)
+            if prop not in state_ascii:
+                arr = f"G_{prop}"
+            else:
+                arr = "WS" if use in ("acc", "out") else f"Y_{prop}" if use == "y0" else f"S_{prop}"
+            return f"{arr}[j_{use}_{prop}, "
 
         L.lines = [row_ref.sub(to_row, ln) for ln in L.lines]
         return k, em, [t for t, _ in results], views, list(used_coef) + list(passthrough), \
@@ -1601,12 +1827,14 @@ class ModuleGen:
         """Emit the row kernel and the sweep of a whole step in one pass over the rows (one
         rank, >= 4 rows; the caller emits the stage-by-stage code for the other cases).
 
-        The integrated properties' rows live in one workspace ``WS`` per call (rows of y0
-        copied in one row ahead, stage states, acc, the seam rows), so the row kernel takes
-        one array for all of them. Block of rows per property (rk4, 28 rows): 0-7 y0 ring
-        (row r at r % 8), 8-19 Y2, Y3, Y4 rings (4 rows each), 20-23 acc ring, 24-26 row 0
-        of Y2, Y3, Y4, 27 row 0 of y0 (what the last rows wrap to). euler (6 rows): 0-3 y0
-        ring, 4 the new row, 5 row 0 of y0."""
+        rk4: stage 1 reads y0 straight from the scene's matrices and the last stage writes the
+        step's result into them in place (row r's y0 is last read by that stage, 3 rows after
+        stage 1 read it); only row 0 of y0 goes through a copy, since the last row still
+        reads it across the periodic seam. Every other row lives in one workspace ``WS`` (few
+        array arguments per row call). Block of rows per property (rk4, 20 rows): 0-11 the
+        stage 1-3 result rings (4 rows each, row r at r % 4), 12-15 acc ring, 16-18 row 0 of
+        the stage 1-3 results, 19 row 0 of y0 (stored into the matrix after the step). euler
+        (6 rows): 0-3 y0 ring, 4 the new row, 5 row 0 of y0."""
         row, em, targets, views, tail, tail_driver = self._grid_row_kernel(driver, s, eqs, method)
         sn = ascii_name(s.set)
         by_ascii = {ascii_name(eq.target): eq.target for eq in eqs}
@@ -1615,7 +1843,7 @@ class ModuleGen:
         others = [p for p in em.row_props() if p not in state]
         vec = {p: self.is_vector_prop(s.set, p) for p in props}
         line = eqs[0].span.line
-        per = 28 if method == "rk4" else 6
+        per = 20 if method == "rk4" else 6
         base = {p: per * f for f, p in enumerate(state)}
 
         def mat(p: str, src: str) -> str:
@@ -1638,18 +1866,24 @@ class ModuleGen:
             k.args.items[A[p]] = f"S[{s.set!r}].arrays[{p!r}]"
         for n_ in tail:
             k.args.items[n_] = tail_driver[n_]
+        k.args.items["fp_flush"] = "bool(getattr(self, 'flush_subnormals', False))"
+        self.flush_kernels += 1
         k.returns = "nonfinite"
         L = k.body
         L.add("nonfinite = 0")
+        L.add("# opt-in (flush_subnormals): subnormals read and stored as 0 in this kernel only")
+        L.add("fp_saved = fpenv.begin(fp_flush)")
         for p in props:
             L.add(f"{M[p]} = {mat(p, A[p])}")
         L.add(f"WS = np.empty(({per * len(state)}, ny))")
 
-        def call(rows: dict, y0: dict, acc: dict, out: dict) -> None:
-            """rows: property -> row index at r-1, r, r+1; y0/acc/out: state -> row index.
-            Computed indices go to locals first (numba takes no conditional expressions
-            among many call arguments)."""
-            parts = ["mode_", "rk_a", "ny", "WS"] + [M[p] for p in others]
+        def call(rows: dict, y0: dict, acc: dict, out: dict, src: dict, yarr: dict) -> None:
+            """rows: property -> row index at r-1, r, r+1; y0/acc/out: state -> row index;
+            src/yarr: state -> the array of its operand rows / of its y0 row. Computed
+            indices go to locals first (numba takes no conditional expressions among many
+            call arguments)."""
+            parts = ["mode_", "rk_a", "ny", "WS"] + [src[p] for p in state if p in em.row_props()] \
+                + [yarr[p] for p in state] + [M[p] for p in others]
             idx = []
             for p in em.row_props():
                 m, c, pp = rows[p]
@@ -1673,59 +1907,62 @@ class ModuleGen:
 
         copy = self._copy_row_kernel()
         if method == "rk4":
-            L.add("# y0 rows -4, -3 (the rows nx-4, nx-3) start the ring; row 0 kept for the wrap")
+            L.add("# row 0 of y0: the last row reads it across the seam after row 0's step is done")
             for p in state:
-                L.add(f"{copy}(WS, {ws(p, '27')}, {M[p]}, 0)")
-                L.add(f"{copy}(WS, {ws(p, '4')}, {M[p]}, nx - 4)")
-                L.add(f"{copy}(WS, {ws(p, '5')}, {M[p]}, nx - 3)")
+                L.add(f"{copy}(WS, {ws(p, '19')}, {M[p]}, 0)")
             L.add("# at time t stage st works on row t - st: it reads rows r-1..r+1 of the stage")
             L.add("# before, done at t - 1 or t; rows -3..-1 (the rows nx-3..nx-1 at the start of")
             L.add("# the step) give the later stages their rows -1 across the seam")
             L.add("for t in range(-3, nx + 3):")
             with L.indent():
-                L.add("if t < nx:")
-                with L.indent():
-                    L.add("# y0 row t + 1 into the ring (row nx is row 0 before the step)")
-                    L.add("u = t + 1")
-                    for p in state:
-                        L.add(f"{copy}(WS, {ws(p, '(u & 7)')}, {M[p]} if u < nx else WS, "
-                              f"(u + nx if u < 0 else u) if u < nx else {ws(p, '27')})")
-                L.add("for st in range(4):  # one call site: LLVM inlines the row kernel once")
+                L.add("for st in range(4):  # one call site: numba inlines the row kernel once")
                 with L.indent():
                     L.add("r = t - st")
                     L.add("if r < st - 3 or r >= nx:")
                     L.add("    continue")
                     L.add("q = r + nx if r < 0 else r")
-                    L.add("if st == 0:  # stage 1 reads y0 from its ring")
+                    L.add("if st == 0:  # stage 1 reads y0's rows from the matrices (not yet updated)")
                     L.add("    mode_ = 0")
                     L.add("    rk_a = 0.5 * rk_dt")
-                    L.add("    im = (r - 1) & 7")
-                    L.add("    ic = r & 7")
-                    L.add("    ip = (r + 1) & 7")
-                    L.add("    io = 8 + (r & 3)")
+                    L.add("    wb = 0  # the row indices are the matrices', not the workspace's")
+                    L.add("    im = q - 1 if q > 0 else nx - 1")
+                    L.add("    ic = q")
+                    L.add("    ip = q + 1 if q < nx - 1 else 0")
+                    L.add("    io = r & 3")
                     L.add("else:  # stage st + 1 reads the ring of the stage before (row nx: its row 0)")
                     L.add("    mode_ = 1 if st < 3 else 2")
                     L.add("    rk_a = 0.5 * rk_dt if st == 1 else (1.0 * rk_dt if st == 2 else rk_dt / 6.0)")
-                    L.add("    im = 4 * st + 4 + ((r - 1) & 3)")
-                    L.add("    ic = 4 * st + 4 + (r & 3)")
-                    L.add("    ip = 4 * st + 4 + ((r + 1) & 3) if r + 1 < nx else 23 + st")
-                    L.add("    io = 4 * st + 8 + (r & 3) if st < 3 else 0  # stage 4: y0 in place")
-                    L.add("iy0 = r & 7")
-                    L.add("ia = 20 + (r & 3)")
+                    L.add("    wb = 1")
+                    L.add("    im = 4 * st - 4 + ((r - 1) & 3)")
+                    L.add("    ic = 4 * st - 4 + (r & 3)")
+                    L.add("    ip = 4 * st - 4 + ((r + 1) & 3) if r + 1 < nx else 15 + st")
+                    L.add("    io = 4 * st + (r & 3) if st < 3 else 0  # stage 4: y0 in place")
+                    L.add("# y0 of row 0 from its copy (its result goes to the matrix after the step)")
+                    L.add("yb = 1 if r == 0 else 0")
+                    L.add("iy0 = 19 if r == 0 else q")
+                    L.add("ia = 12 + (r & 3)")
+                    src, yarr = {}, {}
+                    for p in state:
+                        if p in em.row_props():
+                            src[p] = f"s_{ascii_name(p)}"
+                            L.add(f"{src[p]} = {M[p]} if st == 0 else WS")
+                        yarr[p] = f"y_{ascii_name(p)}"
+                        L.add(f"{yarr[p]} = WS if r == 0 else {M[p]}")
                     rows = {}
                     for p in em.row_props():
-                        rows[p] = ((ws(p, "im"), ws(p, "ic"), ws(p, "ip")) if p in state else wrap_rows("q"))
-                    call(rows, {p: ws(p, "iy0") for p in state}, {p: ws(p, "ia") for p in state},
-                         {p: ws(p, "io") for p in state})
-                    L.add("if st == 3:")
-                    with L.indent():
-                        L.add("# the step's result for row r")
-                        for p in state:
-                            L.add(f"{copy}({M[p]}, r, WS, {ws(p, 'iy0')})")
-                    L.add("elif r == 0:  # row 0 of the stage's result, for the last row's wrap")
+                        if p in state:
+                            rows[p] = tuple(f"{base[p]} * wb + {i}" if base[p] else i for i in ("im", "ic", "ip"))
+                        else:
+                            rows[p] = wrap_rows("q")
+                    call(rows, {p: (f"{base[p]} * yb + iy0" if base[p] else "iy0") for p in state},
+                         {p: ws(p, "ia") for p in state}, {p: ws(p, "io") for p in state}, src, yarr)
+                    L.add("if st < 3 and r == 0:  # row 0 of the stage's result, for the last row's wrap")
                     with L.indent():
                         for p in state:
-                            L.add(f"{copy}(WS, {ws(p, '24 + st')}, WS, {ws(p, '8 + 4 * st')})")
+                            L.add(f"{copy}(WS, {ws(p, '16 + st')}, WS, {ws(p, '4 * st')})")
+            L.add("# row 0's result, now that the last row has read its y0")
+            for p in state:
+                L.add(f"{copy}({M[p]}, 0, WS, {ws(p, '19')})")
         else:
             L.add("# y0 rows -1 and 0 start the ring; row 0 kept for the wrap of the last row")
             for p in state:
@@ -1743,9 +1980,11 @@ class ModuleGen:
                 for p in em.row_props():
                     rows[p] = ((ws(p, "((r - 1) & 3)"), ws(p, "(r & 3)"), ws(p, "((r + 1) & 3)"))
                                if p in state else wrap_rows("r"))
-                call(rows, {p: ws(p, "(r & 3)") for p in state}, {}, {p: ws(p, "4") for p in state})
+                call(rows, {p: ws(p, "(r & 3)") for p in state}, {}, {p: ws(p, "4") for p in state},
+                     {p: "WS" for p in state}, {p: "WS" for p in state})
                 for p in state:
                     L.add(f"{copy}({M[p]}, r, WS, {ws(p, '4')})")
+        L.add("fpenv.end(fp_flush, fp_saved)  # the caller's MXCSR")
         sweep_call = k.call()
         D = driver.lines
         D.add(f"if not self.parallel and S[{s.set!r}].grid_shape[0] >= 4:")
@@ -1934,6 +2173,8 @@ def generate(ctx, path: str = "<string>") -> str:
     out.append("")
     out.append("import ppme_runtime as rt")
     out.append("from ppme_runtime import driver as drv")
+    if gen.flush_kernels:
+        out.append("from ppme_runtime import fpenv")
     out.append("")
     out.append(f"NAME = {name!r}")
     out.append(f"SOURCE_SHA256 = {digest!r}")
