@@ -649,6 +649,25 @@ def test_bad_flag_and_missing_path_exit_2_without_a_traceback(tmp_path):
     assert p.returncode == 0 and p.stdout.strip() == "ppme-lint 0.1.0"
 
 
+def test_command_writes_all_of_a_large_output_before_it_exits(tmp_path):
+    """ppme-lint ends with a hard exit (no collection of the IR at shutdown): everything
+    it printed must still arrive through a pipe: 400 findings, then the summary."""
+    params = "".join(f"param unused{i}: [s] = {i}\n" for i in range(400))
+    (tmp_path / "many.ppme").write_text("module many\n" + params)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered, as usual
+    for argv in ([], ["--output-format", "json"]):
+        p = subprocess.run([script("ppme-lint"), *argv, "many.ppme"],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=120, env=env)
+        assert p.returncode == 1, p.stderr
+        if argv:
+            messages = [d["message"] for d in json.loads(p.stdout) if d["code"] == "L002"]
+        else:
+            lines = p.stdout.splitlines()
+            assert lines[-1].startswith("[*]") or lines[-1].startswith("Found"), lines[-3:]
+            messages = [ln.split(" L002 ", 1)[1] for ln in lines if " L002 " in ln]
+        assert sorted(messages) == sorted(f"param 'unused{i}' is never used" for i in range(400))
+
+
 HEAVY = ("sympy", "numba", "pint", "rich", "matplotlib", "llvmlite", "mpmath")
 
 

@@ -615,5 +615,23 @@ def main(argv=None, prog: str = PROG) -> int:
         return 2
 
 
+def console_main() -> None:
+    """The ``ppme-lint`` command: ``main``, then an immediate exit once the output is
+    flushed. The IR of a large program holds reference cycles, and an ordinary exit would
+    spend 0.4 s (10,000 lines) collecting them after every finding has been written."""
+    try:
+        rc = main()
+    except SystemExit as e:  # argparse: --help, --version, usage errors
+        rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+        if isinstance(e.code, str):
+            print(e.code, file=sys.stderr)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said there
+            pass
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()
