@@ -441,13 +441,7 @@ class _Operators:
         for s in stmts:
             if s.__class__ is _Let:  # the most common statement: _stmt inline
                 self._expr(s.value)
-                syms = writes.get(id(s))
-                if syms:
-                    last = self.ver
-                    t = self.clock
-                    for x in syms:
-                        last[x] = t
-                    self.clock = t + 1
+                self._bump(writes.get(id(s)))
             else:
                 self._stmt(s)
 
