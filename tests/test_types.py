@@ -636,3 +636,23 @@ init:
     ds = run(src).diagnostics
     assert [(d.code, d.span.line, d.span.col) for d in ds] == [("T006", *past(src, "q.h", 2))]
     assert "'c'" in ds[0].message and "'w'" in ds[0].message
+
+
+@pytest.mark.parametrize("module", ["resolve", "types"])
+@pytest.mark.parametrize("name", ["gray_scott", "lennard_jones", "dem_avalanche"])
+def test_iterative_walk_gives_what_the_recursive_one_gives(module, name, monkeypatch):
+    """Expressions deeper than the parser makes are walked by ``expr_iterative``; forced
+    onto every expression it must give the same symbols, types and diagnostics."""
+    import importlib
+
+    src = (EXAMPLES / f"{name}.ppme").read_text(encoding="utf-8")
+
+    def walked():
+        ctx = run(src)
+        anns = [(type(n).__name__, n.span, repr(n.ann.get("symbol")), repr(n.ann.get("type")))
+                for n in ctx.program.walk()]
+        return anns, [(d.code, d.span, d.message) for d in ctx.diagnostics]
+
+    recursive = walked()
+    monkeypatch.setattr(importlib.import_module(f"ppme_analysis.passes.{module}"), "_MAX_RECURSION", -1)
+    assert walked() == recursive

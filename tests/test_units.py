@@ -624,3 +624,21 @@ def test_parse_quantity_for_command_lines():
         unitdb.parse_quantity("fast")
     with pytest.raises(unitdb.UnitError):
         unitdb.parse_quantity("2 zorkmids")
+
+
+@pytest.mark.parametrize("path", SCENES + sorted((ROOT / "examples" / "bad").glob("U*.ppme")),
+                         ids=lambda p: p.name)
+def test_iterative_walk_gives_what_the_recursive_one_gives(path, monkeypatch):
+    """Subtrees deeper than the parser makes are evaluated by the iterative walk; forced
+    onto every subtree it must give the same dims, diagnostics and facts."""
+    from ppme_analysis.passes import units as U
+
+    def run():
+        ctx = check(path.read_bytes(), str(path), stop_after="units")
+        dims = [(type(n).__name__, n.span, n.ann.get("dim")) for n in ctx.program.walk()]
+        diags = [(d.code, d.span, d.message) for d in ctx.diagnostics]
+        return dims, diags, repr(ctx.facts["units"])
+
+    recursive = run()
+    monkeypatch.setattr(U, "_MAX_RECURSION", -1)
+    assert run() == recursive

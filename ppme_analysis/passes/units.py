@@ -1315,27 +1315,13 @@ class _Inference:
         symcache = self._symcache
         tget = terms.get
         Attr = ir.Attr
-        # Hot loop: the common node kinds are handled inline (a 10,000-line program has
-        # some 60,000 expression nodes and the linter's budget is half a second for all).
+        # Only subtrees deeper than the parser makes come here (_ev is the fast path).
         while stack:
             node, done, exp, in_sum = stack.pop()
             c = node.__class__
             if done:
                 if c is BinOp:
-                    op = node.op
-                    a = tget(id(node.left), ERR)
-                    b = tget(id(node.right), ERR)
-                    if a.__class__ is Dim and b.__class__ is Dim:
-                        if op == "*" or op == "·" or op == "×":
-                            r = a * b
-                        elif op == "+" or op == "-":
-                            r = a
-                        elif op == "/":
-                            r = a / b
-                        else:
-                            r = self._binop(node, a, b)
-                    else:
-                        r = self._binop(node, a, b)
+                    r = self._binop(node, tget(id(node.left), ERR), tget(id(node.right), ERR))
                 elif c is Unary and node.op != "not":
                     r = tget(id(node.operand), ERR)
                 else:
