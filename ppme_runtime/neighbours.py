@@ -230,6 +230,17 @@ def _cell_coord(x, lo, inv_cs, nc):
 
 
 @njit(cache=True)
+def _gap_to_cell(x, a, c, lo, cs, nc):
+    """Distance along one axis from x (in cell c) to cell a; 0 for c itself and for the
+    border cells, which reach to infinity (positions outside the grid are clamped in)."""
+    if a < c and a > 0:
+        return max(x - (lo + (a + 1) * cs), 0.0)
+    if a > c and a < nc - 1:
+        return max((lo + a * cs) - x, 0.0)
+    return 0.0
+
+
+@njit(cache=True)
 def _bin(pos, n, lo, inv_cs, nc, cell, start, order):
     dim = pos.shape[1]
     for i in range(n):
@@ -406,18 +417,10 @@ def _search_columns(spos, ns, rank, cs_l, cpos_l, cslot_l, cs_g, cpos_g, cslot_g
         ks = 0
         for a in range(_cell_coord(x0 - r, lo[0], inv_cs[0], n0),
                        _cell_coord(x0 + r, lo[0], inv_cs[0], n0) + 1):
-            ex = 0.0
-            if a < c0 and a > 0:
-                ex = max(x0 - (lo[0] + (a + 1) * cs0), 0.0)
-            elif a > c0 and a < n0 - 1:
-                ex = max((lo[0] + a * cs0) - x0, 0.0)
+            ex = _gap_to_cell(x0, a, c0, lo[0], cs0, n0)
             for b in range(_cell_coord(x1 - r, lo[1], inv_cs[1], n1),
                            _cell_coord(x1 + r, lo[1], inv_cs[1], n1) + 1):
-                ey = 0.0
-                if b < c1 and b > 0:
-                    ey = max(x1 - (lo[1] + (b + 1) * cs1), 0.0)
-                elif b > c1 and b < n1 - 1:
-                    ey = max((lo[1] + b * cs1) - x1, 0.0)
+                ey = _gap_to_cell(x1, b, c1, lo[1], cs1, n1)
                 rem = r2p - ex * ex - ey * ey
                 if rem <= 0.0:
                     continue
