@@ -1302,6 +1302,9 @@ def _abort_on_uncaught_exception(comm) -> None:
     def hook(kind, value, tb):
         previous(kind, value, tb)
         sys.stderr.flush()
+        # the abort tears down mpiexec's output forwarding at once: give it a moment to
+        # pass the traceback on, or the user may see only its first lines (seen under load)
+        _time.sleep(0.3)
         comm.Abort(1)
 
     hook._ppme_abort = True
