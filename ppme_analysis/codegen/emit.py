@@ -1870,6 +1870,7 @@ class ModuleGen:
         self.flush_kernels += 1
         k.returns = "nonfinite"
         L = k.body
+        L.add("vector_width.wide_vectors()  # 512-bit SIMD where the CPU has it (same results)")
         L.add("nonfinite = 0")
         L.add("# opt-in (flush_subnormals): subnormals read and stored as 0 in this kernel only")
         L.add("fp_saved = fpenv.begin(fp_flush)")
@@ -2174,7 +2175,7 @@ def generate(ctx, path: str = "<string>") -> str:
     out.append("import ppme_runtime as rt")
     out.append("from ppme_runtime import driver as drv")
     if gen.flush_kernels:
-        out.append("from ppme_runtime import fpenv")
+        out.append("from ppme_runtime import fpenv, vector_width")
     out.append("")
     out.append(f"NAME = {name!r}")
     out.append(f"SOURCE_SHA256 = {digest!r}")
