@@ -16,7 +16,9 @@ never split), or at grid-cell boundaries for a set created on a grid.
   is tested against every rank's box widened by ``margin``, under every periodic image
   (shift by -L, 0, +L per periodic axis); each hit becomes a ghost on that rank (a shifted
   one on this rank when the rank spans a periodic axis). Ghosts carry ``pos``, ``id`` and
-  only the set's ``ghosted`` properties (the liveness result).
+  only the set's ``ghosted`` properties (the liveness result). The search and its sort are
+  one numba kernel; after one count ``Alltoall`` the rows travel as a refresh does, by the
+  persistent requests the steps then reuse (the ids once, by nonblocking messages).
 - ``update(set, names)`` / ``start_update``: the same ghosts refreshed point to point, one
   persistent message per property and peer, packed by numba kernels and received straight
   into the ghost slots (positions with their image shift added by the sender); a rank's
@@ -29,8 +31,9 @@ never split), or at grid-cell boundaries for a set created on a grid.
   particle imbalance is measured and, above ``threshold``, the cuts are moved to the new
   quantiles and the particles migrate once more.
 
-Per step (``sync_parallel``, ``check_finite_collective``): one small ``Iallreduce`` carries
-every rank's rebuild flag and the verdict of the previous step's non-finite check, while
+Per step (``sync_parallel``, ``check_finite_collective``): one small reduction (a persistent
+``Allreduce_init`` request, MPI 4; an ``Iallreduce`` on an older MPI) carries every rank's
+rebuild flag and the verdict of the previous step's non-finite check, while
 the ghost messages travel; so a step of a scene with neighbour lists synchronises once.
 ``MPIExchange.times`` keeps the seconds spent communicating, for ``bench/scaling.py``.
 
@@ -87,16 +90,22 @@ def _MPI():
 _YIELD = os.environ.get("PPME_MPI_YIELD", "1") != "0" and hasattr(os, "sched_yield")
 
 
-def _waitall(reqs) -> None:
-    """Wait for the requests, giving the core away between polls: on a machine with more
-    busy processes than cores the rank we wait for may need this core (mpich's own wait
-    spins). On an idle machine a poll and a ``sched_yield`` cost about a microsecond."""
+def _waitall(reqs, collective=None) -> None:
+    """Wait for the requests (and a persistent collective, tested on its own: mpich's
+    ``Testall`` fails on one in a list), giving the core away between polls: on a machine
+    with more busy processes than cores the rank we wait for may need this core (mpich's own
+    wait spins). On an idle machine a poll and a ``sched_yield`` cost about a microsecond."""
     Request = _MPI().Request
     if not _YIELD:
         Request.Waitall(reqs)
+        if collective is not None:
+            collective.Wait()
         return
     while not Request.Testall(reqs):
         os.sched_yield()
+    if collective is not None:
+        while not collective.Test():
+            os.sched_yield()
 
 
 # ---------------------------------------------------------------------- decomposition
@@ -153,6 +162,12 @@ class Decomposition:
             lo = d.lo[a] if d.periodic[a] else -np.inf
             hi = d.hi[a] if d.periodic[a] else np.inf
             self.edges.append(np.concatenate([[lo], self.cuts[a], [hi]]))
+        # the cuts of all axes in one array for ``_owner_of`` (axis a: cut_at[a]:cut_at[a+1])
+        self._cut_flat = np.concatenate([np.zeros(0)] + self.cuts).astype(np.float64)
+        self._cut_at = np.concatenate([[0], np.cumsum([c.size for c in self.cuts])]
+                                      ).astype(np.int64)
+        self._stride = np.array([int(np.prod(self.dims[a + 1:])) for a in range(d.dim)],
+                                np.int64)
 
     def coords(self, rank: int) -> tuple[int, ...]:
         return tuple(int(c) for c in np.unravel_index(rank, self.dims))
@@ -168,10 +183,8 @@ class Decomposition:
 
     def owner(self, pos: np.ndarray) -> np.ndarray:
         """Rank owning each position (box [cut_k, cut_k+1) per axis)."""
-        pos = np.asarray(pos, float).reshape(-1, self.domain.dim)
-        coords = [np.searchsorted(self.cuts[a], pos[:, a], side="right")
-                  for a in range(self.domain.dim)]
-        return np.ravel_multi_index(coords, self.dims).astype(np.int64)
+        pos = np.ascontiguousarray(np.asarray(pos, float).reshape(-1, self.domain.dim))
+        return _owner_of(pos, self._cut_flat, self._cut_at, self._stride)
 
     def __repr__(self) -> str:
         return f"Decomposition(dims={self.dims}, cuts={[c.tolist() for c in self.cuts]})"
@@ -252,6 +265,24 @@ class Decomposition:
         return ext
 
 
+@njit(cache=True)
+def _owner_of(pos, cut_flat, cut_at, stride):
+    """``Decomposition.owner``: per axis, the number of cuts c with not (x < c) (numpy's
+    ``searchsorted(cuts, x, side="right")``, NaN past every cut), raveled in C order."""
+    n, dim = pos.shape
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        r = 0
+        for a in range(dim):
+            c = 0
+            for q in range(cut_at[a], cut_at[a + 1]):
+                if not (pos[i, a] < cut_flat[q]):
+                    c += 1
+            r += c * stride[a]
+        out[i] = r
+    return out
+
+
 # ---------------------------------------------------------------------- packing rows
 def _columns(ps: ParticleSet, names) -> list[tuple[str, int]]:
     return [(nm, ps.arrays[nm].shape[1] if ps.arrays[nm].ndim == 2 else 1) for nm in names]
@@ -297,26 +328,27 @@ class _GhostPlan:
     """Who gets which of my particles as ghosts, and how many ghosts I get from whom.
 
     Ghosts from rank r occupy slots ``n + recv_off[r]`` on (rank order, my own periodic
-    images at my rank's place, as ``Alltoallv`` laid them out at the build). A refresh sends
-    each property in its own message straight from a packed buffer into those slots of the
-    peer's array (persistent requests, no unpacking); my own images are a local copy."""
+    images at my rank's place). The build and every refresh send each property in its own
+    message straight from a packed buffer into those slots of the peer's array (persistent
+    requests, no unpacking); my own images are a local copy."""
 
-    def __init__(self, n, slots_by_rank, shifts_by_rank, scount, rcount, rank, tag):
+    def __init__(self, n, slots, shift, scount, rcount, rank, tag):
+        """``slots``/``shift``: the rows sent, sorted by destination rank (``scount`` per
+        rank; my own periodic images at my rank's place), as ``_ghost_slots`` gives them."""
         self.n = n                  # ghosts start here (owned slots do not change until a rebuild)
         self.scount = scount        # rows sent per rank
         self.rcount = rcount        # rows received per rank (my ghosts, in rank order)
         self.recv_off = np.concatenate([[0], np.cumsum(rcount)[:-1]]).astype(np.int64)
         self.peers = [r for r in range(scount.size) if r != rank and (scount[r] or rcount[r])]
-        send = [slots_by_rank[r] for r in self.peers]
-        self.send_slots = np.concatenate(send).astype(np.int64) if send else np.zeros(0, np.int64)
-        shifts = [shifts_by_rank[r] for r in self.peers]
-        dim = shifts_by_rank[rank].shape[1]
-        self.send_shift = (np.ascontiguousarray(np.concatenate(shifts), dtype=np.float64)
-                           if shifts else np.zeros((0, dim)))
+        lo = int(scount[:rank].sum())
+        hi = lo + int(scount[rank])
+        # the peers' rows, in rank order: every row but my own images
+        self.send_slots = np.concatenate([slots[:lo], slots[hi:]])
+        self.send_shift = np.concatenate([shift[:lo], shift[hi:]])
         self.send_off = np.concatenate([[0], np.cumsum([scount[r] for r in self.peers])]
                                        ).astype(np.int64)
-        self.self_slots = np.asarray(slots_by_rank[rank], np.int64)
-        self.self_shift = np.ascontiguousarray(shifts_by_rank[rank], dtype=np.float64)
+        self.self_slots = slots[lo:hi]
+        self.self_shift = np.ascontiguousarray(shift[lo:hi])
         self.self_dst = n + int(self.recv_off[rank])
         self.tag = tag              # first message tag of this set (one per property)
         self.requests: dict = {}    # property names -> (requests, bound arrays, send buffers)
@@ -426,20 +458,84 @@ def _pack_refresh3(a, send_slots, send_shift, out, self_slots, self_shift, dst, 
 
 
 @njit(cache=True)
-def _ghost_hits(pos, n, my_lo, my_hi, dlo, dhi, margin, shifts, signs, box_lo, box_hi, me):
-    """Every (rank, owned slot, image k) such that image k of the particle lies in that
-    rank's box widened by margin (my own box unshifted excepted), in no particular order
-    (``build`` sorts them by rank, image, slot: the ghost order of the numpy version)."""
+def _ghost_slots(pos, n, my_lo, my_hi, dlo, dhi, margin, shifts, per, image_of, box_lo,
+                 box_hi, me):
+    """The ghosts this rank sends at a build, in the order of the ghost slots: every (rank,
+    image k, owned slot) such that image k of the particle lies in that rank's box widened
+    by margin (my own box unshifted excepted), sorted by rank, then image, then slot.
+    Returns the slots, each one's image shift (rows of ``shifts``) and the count per rank."""
     dim = pos.shape[1]
+    size = box_lo.shape[0]
+    nimg = shifts.shape[0]
+    lo_m = np.empty((size, dim))
+    hi_m = np.empty((size, dim))
+    for r in range(size):
+        for a in range(dim):
+            lo_m[r, a] = box_lo[r, a] - margin
+            hi_m[r, a] = box_hi[r, a] + margin
     cap = 16 + 2 * n
-    out_r = np.empty(cap, np.int64)
-    out_i = np.empty(cap, np.int64)
-    out_k = np.empty(cap, np.int64)
-    cnt = 0
-    low = np.zeros(dim, np.bool_)
-    high = np.zeros(dim, np.bool_)
+    hit_key = np.empty(cap, np.int64)   # rank * nimg + image
+    hit_slot = np.empty(cap, np.int64)
+    i, cnt = 0, 0
+    while True:
+        # the scan stops before a particle whose hits might not fit (growing the arrays
+        # inside its loop halves its speed)
+        i, cnt = _ghost_scan(pos, i, n, my_lo, my_hi, dlo, dhi, margin, shifts, per,
+                             image_of, lo_m, hi_m, me, hit_key, hit_slot, cnt)
+        if i == n:
+            break
+        cap *= 2
+        hit_key = _grow(hit_key, cap)
+        hit_slot = _grow(hit_slot, cap)
+    # counting sort by (rank, image); slots ascend within each, as they were found
+    nkey = size * nimg
+    first = np.zeros(nkey + 1, np.int64)
+    for g in range(cnt):
+        first[hit_key[g] + 1] += 1
+    for q in range(nkey):
+        first[q + 1] += first[q]
+    scount = np.zeros(size, np.int64)
+    for r in range(size):
+        scount[r] = first[(r + 1) * nimg] - first[r * nimg]
+    slots = np.empty(cnt, np.int64)
+    shift = np.empty((cnt, dim))
+    for g in range(cnt):
+        q = hit_key[g]
+        at = first[q]
+        first[q] = at + 1
+        slots[at] = hit_slot[g]
+        k = q % nimg
+        for a in range(dim):
+            shift[at, a] = shifts[k, a]
+    return slots, shift, scount
+
+
+@njit(cache=True)
+def _ghost_scan(pos, i0, n, my_lo, my_hi, dlo, dhi, margin, shifts, per, image_of, lo_m,
+                hi_m, me, hit_key, hit_slot, cnt):
+    """The hits of ``_ghost_slots`` from particle i0 on, appended at ``cnt``; returns where
+    it stopped (n, or a particle whose hits might overflow the arrays) and the new count.
+
+    Only the images a particle can have are visited: along periodic axis ``per[j]`` the
+    shift +L (-L) only when the particle is within margin of the domain's low (high) side
+    (``image_of`` maps the signs, coded base 3 over ``per``, to the row of ``shifts``);
+    ``lo_m``/``hi_m``: every rank's box widened by margin."""
+    dim = pos.shape[1]
+    size = lo_m.shape[0]
+    nimg = shifts.shape[0]
+    npr = per.size
+    cap = hit_key.size
+    pow3 = np.empty(npr, np.int64)
+    base = 0  # the code of no shift
+    p3 = 1
+    for j in range(npr):
+        pow3[j] = p3
+        base += p3
+        p3 *= 3
+    most = p3 * size  # the most hits one particle can have
+    codes = np.empty(p3, np.int64)
     x = np.empty(dim)
-    for i in range(n):
+    for i in range(i0, n):
         # only a particle within margin of my faces can be within margin of another box
         near = False
         for a in range(dim):
@@ -447,41 +543,40 @@ def _ghost_hits(pos, n, my_lo, my_hi, dlo, dhi, margin, shifts, signs, box_lo, b
                 near = True
         if not near:
             continue
-        for a in range(dim):
-            low[a] = pos[i, a] < dlo[a] + margin
-            high[a] = pos[i, a] >= dhi[a] - margin
-        for k in range(shifts.shape[0]):
-            # an image shifted by +L (-L) along an axis can only reach a box when the
-            # particle is within margin of the domain's low (high) side there
-            ok = True
-            for a in range(dim):
-                sg = signs[k, a]
-                if (sg > 0 and not low[a]) or (sg < 0 and not high[a]):
-                    ok = False
-                    break
-            if not ok:
-                continue
+        if cnt + most > cap:
+            return i, cnt
+        # the codes of the images it can have: each periodic axis near a side of the
+        # domain doubles them (a sign +1 adds 3^j to the code, -1 subtracts it)
+        codes[0] = base
+        combos = 1
+        for j in range(npr):
+            a = per[j]
+            m = combos
+            if pos[i, a] < dlo[a] + margin:
+                for t in range(m):
+                    codes[combos + t] = codes[t] + pow3[j]
+                combos += m
+            if pos[i, a] >= dhi[a] - margin:
+                for t in range(m):
+                    codes[combos + t] = codes[t] - pow3[j]
+                combos += m
+        for c in range(combos):
+            k = image_of[codes[c]]
             for a in range(dim):
                 x[a] = pos[i, a] + shifts[k, a]
-            for r in range(box_lo.shape[0]):
+            for r in range(size):
                 if r == me and k == 0:
                     continue
                 inside = True
                 for a in range(dim):
-                    if not (x[a] >= box_lo[r, a] - margin and x[a] < box_hi[r, a] + margin):
+                    if not (x[a] >= lo_m[r, a] and x[a] < hi_m[r, a]):
                         inside = False
                         break
                 if inside:
-                    if cnt == cap:
-                        cap *= 2
-                        out_r = _grow(out_r, cap)
-                        out_i = _grow(out_i, cap)
-                        out_k = _grow(out_k, cap)
-                    out_r[cnt] = r
-                    out_i[cnt] = i
-                    out_k[cnt] = k
+                    hit_key[cnt] = r * nimg + k
+                    hit_slot[cnt] = i
                     cnt += 1
-    return out_r[:cnt], out_i[:cnt], out_k[:cnt]
+    return n, cnt
 
 
 @njit(cache=True)
@@ -575,6 +670,12 @@ class MPIExchange:
                 signs.append(sg)
         self.shifts = combos
         self.shift_signs = signs  # -1 / 0 / +1 per axis of each shift
+        # shift row of each sign combination, coded base 3 over the periodic axes (the
+        # ghost search visits only the images a particle can have, ``_ghost_slots``)
+        self.periodic_axes = per.astype(np.int64)
+        self.image_of = np.zeros(3 ** per.size, np.int64)
+        for k, sg in enumerate(signs):
+            self.image_of[sum((int(sg[a]) + 1) * 3 ** j for j, a in enumerate(per))] = k
 
     # ------------------------------------------------------------------ geometry
     def region(self, margin: float) -> tuple[np.ndarray, np.ndarray]:
@@ -603,45 +704,73 @@ class MPIExchange:
         box_hi = np.array([b[1] for b in boxes], dtype=np.float64)
         my_lo, my_hi = boxes[self.rank]
         shifts = np.array(self.shifts, dtype=np.float64)
-        signs = np.array(self.shift_signs, dtype=np.int64)
-        # every set's ghost rows travel in one exchange (one count Alltoall, one Alltoallv)
+        args = (np.asarray(my_lo, np.float64), np.asarray(my_hi, np.float64),
+                np.asarray(d.lo, np.float64), np.asarray(d.hi, np.float64), float(margin),
+                shifts, self.periodic_axes, self.image_of, box_lo, box_hi, self.rank)
+        # the ghosts of every set (numba), then one count Alltoall for all sets; the rows
+        # then travel as a ghost refresh does (one message per property and peer, straight
+        # into the ghost slots), by the persistent requests the steps' refreshes reuse
         w0, c0 = _time.perf_counter(), _time.process_time()
-        prepared, segments = [], []
-        for ps in sets:
+        found = []
+        scounts = np.zeros((self.size, len(sets)), np.int64)
+        for s, ps in enumerate(sets):
             n = ps.n_local
             pos = np.ascontiguousarray(ps.arrays["pos"][:n], dtype=np.float64)
-            hit_rank, hit_slot, hit_image = _ghost_hits(
-                pos, n, np.asarray(my_lo, np.float64), np.asarray(my_hi, np.float64),
-                np.asarray(d.lo, np.float64), np.asarray(d.hi, np.float64), float(margin),
-                shifts, signs, box_lo, box_hi, self.rank)
-            order = np.lexsort((hit_slot, hit_image, hit_rank))
-            scount = np.bincount(hit_rank, minlength=self.size).astype(np.int64)
-            bounds = np.concatenate([[0], np.cumsum(scount)])
-            slot_sorted = hit_slot[order]
-            shift_sorted = shifts[hit_image[order]]
-            slot_cat = [slot_sorted[bounds[r]:bounds[r + 1]] for r in range(self.size)]
-            shift_cat = [shift_sorted[bounds[r]:bounds[r + 1]] for r in range(self.size)]
-            names = ["pos", "id", *sorted(ps.ghosted)]
-            blocks = [_pack(ps, names, slot_cat[r], shift_cat[r]) for r in range(self.size)]
-            ncols = sum(c for _, c in _columns(ps, names))
-            prepared.append((n, slot_cat, shift_cat, scount, names))
-            segments.append(("ghosts", ps.name, ncols, blocks))
+            slots, shift, scount = _ghost_slots(pos, n, *args)
+            found.append((n, slots, shift, scount))
+            scounts[:, s] = scount
         self.times.add("pack", w0, c0)
         w0, c0 = _time.perf_counter(), _time.process_time()
-        received, rcounts = self._exchange_segments(segments)
+        rcounts = np.empty_like(scounts)
+        self.comm.Alltoall(scounts, rcounts)
         self.times.add("wait_rebuild", w0, c0)
-        for set_index, (ps, (n, slot_cat, shift_cat, scount, names), recv) in enumerate(
-                zip(sets, prepared, received)):
-            self.plans[ps.name] = _GhostPlan(n, slot_cat, shift_cat, scount,
-                                             rcounts[:, set_index].copy(), self.rank,
-                                             tag=1000 + 64 * set_index)
-            self._account(ps, names, int(scount.sum()))
-            k = recv.shape[0]
+        reqs, keep = [], []
+        for s, (ps, (n, slots, shift, scount)) in enumerate(zip(sets, found)):
+            w0, c0 = _time.perf_counter(), _time.process_time()
+            plan = self.plans[ps.name] = _GhostPlan(n, slots, shift, scount,
+                                                    rcounts[:, s].copy(), self.rank,
+                                                    tag=1000 + 64 * s)
+            k = int(plan.rcount.sum())
             ps.n_ghost = 0
-            ps.reserve(n + k)
+            ps.reserve(n + k)  # before the receives are bound to the arrays
             ps.n_ghost = k
-            for nm, v in _unpack(ps, names, recv).items():
-                ps.arrays[nm][n:n + k] = v
+            reqs += self._start_ids(ps, plan, keep)
+            self.times.add("pack", w0, c0)
+            reqs += self.start_update(ps, self.sync_key(ps))  # times itself
+        w0, c0 = _time.perf_counter(), _time.process_time()
+        if reqs:
+            _waitall(reqs)
+        self.times.add("wait_rebuild", w0, c0)
+
+    def sync_key(self, ps: ParticleSet) -> tuple:
+        """What a step refreshes of a set's ghosts (and a build sends besides the ids):
+        positions and the ghosted properties."""
+        key = self.sync_names.get(ps.name)
+        if key is None:
+            key = self.sync_names[ps.name] = ("pos",) + tuple(sorted(ps.ghosted))
+        return key
+
+    def _start_ids(self, ps: ParticleSet, plan: _GhostPlan, keep: list) -> list:
+        """The ghosts' ids, sent once per build (they do not change between builds):
+        nonblocking messages into the ghost slots, my own images copied; ``keep`` holds the
+        send buffer until the wait."""
+        ids = ps.arrays["id"].reshape(-1, 1)
+        buf = np.empty((plan.send_slots.size, 1), ids.dtype)
+        _pack_refresh(ids, plan.send_slots, plan.send_shift, buf, plan.self_slots,
+                      plan.self_shift, plan.self_dst, False)
+        keep.append(buf)
+        tag = plan.tag + 1  # "id" is second in ["pos", "id", *ghosted] (see _prepare)
+        reqs = []
+        n = plan.n
+        for p_i, r in enumerate(plan.peers):
+            if plan.rcount[r]:
+                at = n + int(plan.recv_off[r])
+                reqs.append(self.comm.Irecv(ids[at:at + int(plan.rcount[r])], source=r, tag=tag))
+            if plan.scount[r]:
+                reqs.append(self.comm.Isend(buf[plan.send_off[p_i]:plan.send_off[p_i + 1]],
+                                            dest=r, tag=tag))
+        self.ghost_bytes += int(plan.scount.sum()) * 8
+        return reqs
 
     def update(self, ps: ParticleSet, names) -> None:
         """Refresh the named properties of the ghosts (between rebuilds)."""
@@ -726,6 +855,11 @@ class MPIExchange:
             pending.request = None
         for plan in self.plans.values():
             plan.free()
+        step_req = getattr(self, "_step_req", None)
+        if step_req is not None:
+            step_req.Free()
+            self._step_req = None
+        self._step_req_ok = False  # a step after this (none is expected) uses Iallreduce
         for ref in self.grid_refresh.values():
             for q in ref.reqs:
                 q.Free()
@@ -774,11 +908,6 @@ class MPIExchange:
         ref.full_nbytes = rows * 8 * sum(c for _, c in _columns(ps, ["pos", "id", *ps.props]))
         self.grid_refresh[key] = ref
         return ref
-
-    def _account(self, ps: ParticleSet, names, rows: int) -> None:
-        self.ghost_bytes += rows * 8 * sum(c for _, c in _columns(ps, names))
-        full = ["pos", "id", *ps.props]
-        self.full_ghost_bytes += rows * 8 * sum(c for _, c in _columns(ps, full))
 
     # ------------------------------------------------------------------ migration
     def migrate(self, scene, tables: dict) -> dict:
@@ -1356,6 +1485,23 @@ def _flags(ex):
     return ex._flag_buf, ex._flag_out
 
 
+def _step_reduction(ex):
+    """The step's reduction (MAX of the flag buffers) as a persistent collective
+    (``Allreduce_init``, MPI 4), made once at the first step, where every rank calls this;
+    None on an MPI without persistent collectives (then an ``Iallreduce`` per step).
+    Starting it costs ~10 us of CPU after a step's kernels have left the caches cold, a new
+    ``Iallreduce`` ~23 us (measured in the 2-rank DEM avalanche: ~2 % of its step)."""
+    req = getattr(ex, "_step_req", None)
+    if req is None and getattr(ex, "_step_req_ok", True):
+        buf, out = _flags(ex)
+        MPI = _MPI()
+        try:
+            req = ex._step_req = ex.comm.Allreduce_init(buf, out, op=MPI.MAX)
+        except (NotImplementedError, AttributeError, MPI.Exception):
+            ex._step_req_ok = False
+    return req
+
+
 def check_finite_collective(sim) -> None:
     """``SimulationBase.check`` under MPI. Each rank looks at its own particles; the
     verdict (did any rank find a NaN/Inf?) is not waited for here. In a scene with
@@ -1412,7 +1558,7 @@ def settle_checks(sim) -> None:
 
 def sync_parallel(sim) -> bool:
     """``SimulationBase._sync`` under MPI, with one reduction per step: this rank's rebuild
-    flag and the verdict of the last non-finite check travel in one small ``Iallreduce``,
+    flag and the verdict of the last non-finite check travel in one small reduction,
     which runs while the ghost refresh (started speculatively, point to point) is in
     flight; both are waited for together. If any rank needs a rebuild the refreshed ghosts
     are discarded and every rank rebuilds. Returns whether it rebuilt."""
@@ -1426,13 +1572,9 @@ def sync_parallel(sim) -> bool:
         settle_checks(sim)  # one with its own reduction in flight (not made by a list scene)
     # the ghost messages first: they travel while this rank tests its rebuild criterion
     reqs = []
-    names = ex.sync_names
     for ps in sc.sets.values():
         if not ps.immobile:
-            key = names.get(ps.name)
-            if key is None:
-                key = names[ps.name] = ("pos",) + tuple(sorted(ps.ghosted))
-            reqs += ex.start_update(ps, key)
+            reqs += ex.start_update(ps, ex.sync_key(ps))
     local = sc.needs_rebuild(reduce=False)
     pending = ex.pending_check
     ex.pending_check = None
@@ -1440,9 +1582,13 @@ def sync_parallel(sim) -> bool:
     buf[0] = 1.0 if local else 0.0
     buf[1] = 1.0 if pending is not None and pending.hit is not None else 0.0
     w0, c0 = _time.perf_counter(), _time.process_time()
-    MPI = _MPI()
-    reqs.append(sim.comm.Iallreduce(buf, out, op=MPI.MAX))
-    _waitall(reqs)
+    step_req = _step_reduction(ex)
+    if step_req is not None:
+        step_req.Start()
+        _waitall(reqs, step_req)
+    else:
+        reqs.append(sim.comm.Iallreduce(buf, out, op=_MPI().MAX))
+        _waitall(reqs)
     ex.times.add("wait_step", w0, c0)
     if out[1]:
         _raise_nonfinite(sim.comm, pending)

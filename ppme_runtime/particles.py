@@ -37,6 +37,20 @@ def _permute_rows(rows, order, scratch):
             rows[i, c] = scratch[i, c]
 
 
+@njit(cache=True)
+def _compact_rows(rows, keep):
+    """rows[i] = rows[keep[i]] for i < keep.size, in place (keep ascending, so keep[i] >= i:
+    a row is read before it is overwritten); the rows before the first gap stay put."""
+    m = rows.shape[1]
+    first = 0
+    while first < keep.size and keep[first] == first:
+        first += 1
+    for i in range(first, keep.size):
+        s = keep[i]
+        for c in range(m):
+            rows[i, c] = rows[s, c]
+
+
 @dataclass(frozen=True)
 class PropSpec:
     """One property: ``kind`` scalar/vector/integer, ``dtype`` float64 unless asked."""
@@ -182,7 +196,10 @@ class ParticleSet:
         if k:
             keep = np.flatnonzero(~mask)
             for a in self.arrays.values():
-                a[: keep.size] = a[keep]
+                if a.flags.c_contiguous:  # in place by a kernel (numpy: a gather and a copy)
+                    _compact_rows(a.reshape(a.shape[0], -1), keep)
+                else:
+                    a[: keep.size] = a[keep]
             self.n_local = keep.size
         self.n_ghost = 0
         if count_as_removed:

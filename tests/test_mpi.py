@@ -385,6 +385,66 @@ def test_decomposition_owner_matches_its_boxes():
     assert lo[0] == 0.0 and lo[1] == -np.inf and hi[2] == np.inf
 
 
+class _RankOf:
+    """What ``MPIExchange`` asks of a communicator before any message: rank and size."""
+
+    def __init__(self, rank, size):
+        self.rank, self.size = rank, size
+
+    def Get_rank(self):
+        return self.rank
+
+    def Get_size(self):
+        return self.size
+
+
+@pytest.mark.parametrize("boundaries,size,n,margin", [
+    (("periodic", "periodic", "periodic"), 2, 3000, 0.9),
+    (("periodic", "wall", "periodic"), 3, 1200, 1.4),
+    (("wall", "open", "periodic"), 4, 800, 0.6),
+    # a small box and a wide margin: most particles have several images (more hits than
+    # the first guess of the arrays holds, so the scan grows them)
+    (("periodic", "periodic", "periodic"), 2, 300, 1.9),
+])
+def test_ghost_slots_match_every_image_of_every_particle(boundaries, size, n, margin):
+    """``_ghost_slots`` (the build's numba search, which visits only the images a particle
+    can have) against all 3^P images of every owned particle tested against every rank's
+    widened box, in the ghost-slot order: rank, then image, then slot."""
+    from ppme_runtime import Domain
+    from ppme_runtime.mpi import Decomposition, MPIExchange, _ghost_slots
+
+    dom = Domain([0, 0, 0], [6.0, 5.0, 4.0], boundaries)
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(dom.lo, dom.hi, (n, 3))
+    dec = Decomposition.from_points(dom, size, pts)
+    shifts = None
+    for me in range(size):
+        ex = MPIExchange(dom, _RankOf(me, size), dec)
+        shifts = np.array(ex.shifts)
+        own = np.ascontiguousarray(pts[dec.owner(pts) == me])
+        boxes = [dec.box(r) for r in range(size)]
+        box_lo = np.array([b[0] for b in boxes])
+        box_hi = np.array([b[1] for b in boxes])
+        slots, shift, scount = _ghost_slots(
+            own, own.shape[0], box_lo[me], box_hi[me], dom.lo.astype(float),
+            dom.hi.astype(float), margin, shifts, ex.periodic_axes, ex.image_of, box_lo,
+            box_hi, me)
+        expect = []  # (rank, image, slot)
+        for r in range(size):
+            for k, s in enumerate(shifts):
+                if r == me and k == 0:
+                    continue
+                x = own + s
+                inside = np.all((x >= box_lo[r] - margin) & (x < box_hi[r] + margin), axis=1)
+                expect += [(r, k, int(i)) for i in np.flatnonzero(inside)]
+        expect.sort()
+        assert slots.tolist() == [i for _, _, i in expect]
+        np.testing.assert_array_equal(shift, shifts[[k for _, k, _ in expect]].reshape(-1, 3))
+        assert scount.tolist() == [sum(1 for e in expect if e[0] == r) for r in range(size)]
+    if n == 300:
+        assert slots.size > 2 * own.shape[0]  # the growth path ran
+
+
 @needs_mpi
 def test_split_axis_is_chosen_by_particle_counts(tmp_path):
     """A dense stripe across the longest axis: cutting that axis (the length rule) would put
