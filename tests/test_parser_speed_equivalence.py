@@ -251,13 +251,18 @@ _CONTEXTS = ["init:\n    let q = {}\n", "init:\n    let q = {}\n    let r = q\n 
 
 
 def _with_and_without_fast_path(parse, text):
+    # (plain: the expression fast path and the statement fast paths all off)
     lexer = ps._get()["lexer"]
     fast = parse(text)
     entries, lexer.fast_entries = lexer.fast_entries, {}
+    let_read, lexer.let_read = lexer.let_read, None
+    assign_read, lexer.assign_read = lexer.assign_read, None
     try:
         plain = parse(text)
     finally:
         lexer.fast_entries = entries
+        lexer.let_read = let_read
+        lexer.assign_read = assign_read
     return fast, plain
 
 
@@ -300,3 +305,149 @@ def test_fast_path_reads_most_expressions_of_the_examples():
         lexer.fast_read = read
     # (the others: units, reductions, a keyword after a name such as `skin`)
     assert len(outcomes) > 100 and sum(outcomes) > 0.7 * len(outcomes)
+
+
+# --------------------------------------------------------------------------- the statement fast paths
+
+
+def _counting_reads(kind="let"):
+    lexer = ps._get()["lexer"]
+    read = getattr(lexer, f"{kind}_read")
+    outcomes = []
+
+    def counting(*args):
+        result = read(*args)
+        outcomes.append(result is not None)
+        return result
+
+    return lexer, read, counting, outcomes
+
+
+def _bench_program(lines: int) -> str:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_lint_speed", ROOT / "bench" / "lint_speed.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.generated_program(lines)
+
+
+def test_let_fast_path_reads_most_let_statements():
+    lexer, read, counting, outcomes = _counting_reads()
+    assert read is not None
+    lexer.let_read = counting
+    try:
+        for name in ("gray_scott", "lennard_jones", "dem_avalanche"):
+            ps.parse((ROOT / "examples" / f"{name}.ppme").read_text(encoding="utf-8"))
+        n_examples = len(outcomes)
+        program, diags = ps.parse(_bench_program(400))
+    finally:
+        lexer.let_read = read
+    assert diags == []
+    lets = sum(1 for n in program.walk() if isinstance(n, ir.Let))
+    # every let of the generated program (its expressions are all plain); most of the
+    # examples' (the others: a type, a unit, a reduction)
+    assert sum(outcomes[n_examples:]) == len(outcomes) - n_examples == lets > 300
+    assert n_examples > 12 and sum(outcomes[:n_examples]) > 0.7 * n_examples
+
+
+def test_assign_fast_path_reads_most_assignments():
+    lexer, read, counting, outcomes = _counting_reads("assign")
+    assert read is not None
+    lexer.assign_read = counting
+    try:
+        assigns = 0
+        for name in ("gray_scott", "lennard_jones", "dem_avalanche"):
+            program, diags = ps.parse((ROOT / "examples" / f"{name}.ppme").read_text(encoding="utf-8"))
+            assigns += sum(1 for n in program.walk() if isinstance(n, ir.Assign))
+    finally:
+        lexer.assign_read = read
+    # (the others: a unit, a reduction, ∇²)
+    assert len(outcomes) == assigns > 10 and sum(outcomes) > 0.6 * assigns
+
+
+_LET_PARTS = ["a", "b", "p.U", "p.x.y", "1", "2.5", "1e3", ".5", "0.5 [m]", "f(a)", "g(a, b)", "h()", "h(,)",
+              "f(a,)", "sqrt(a)", "dot(a, b)", "cross(a, b, c)", "lap(U)", "lap(U, V)", "diff(U, x)", "diff(U, t)",
+              "(a)", "((a + b))", "( a )", "∇²U", "√a", "x", "if", "else", "not", "in", "for", "steps", "on",
+              "let", "print", "a²", "b⁻¹", "a²³", "2.x", "f (a)", "p.f(a)", "p.", "a..b", "9" * 5000, "1e999",
+              "a < b", "a < b < c", "a == b", "a ≤ b", "not a", "- -a", "-a²", "a ^ -b", "a ** b ** c",
+              "a * not b", "a and not b", "a or b and c", "x if y else z", "x if y", "x if y else z if w else v",
+              "(x if y else z).u", "a b c", "a (b)", "a -b", "2 a", "a · b × c", '"s"', "[", "]", ")", "(",
+              ",", "=", ":", "∂a/∂x", "sum(p.m for p in c)", "count(p in c)", "a # note", "@", "\t a"]
+_LET_OPS = [" + ", " - ", " * ", " / ", "^", "**", " · ", " × ", " < ", " == ", " and ", " or ", " ", "", "²",
+            " if ", " else ", ", "]
+_LET_CONTEXTS = [
+    "init:\n    let q = {}\n",
+    "init:\n    let q = {}\n    let r = {}\n    let s = q r\n",
+    "init:\n    let q = {}\n        let r = {}\n",
+    "init:\n    foreach p in c:\n        let q = {}\n    let r = {}\nparam z = 1\n",
+    "init:\n    let q = {}  # c\n\n    # c\n    let r = {}\n",
+    "init:\n    if a:\n        let q = {}\n    else:\n        let r = {}\n",
+    "init:\r\n    let q = {}\r\n    let r = {}\r\n",
+    "init:\n    let q = {}\n  let r = {}\n",
+    "init:\n    let q = {}\n    let r = {}",
+    "init:\n    let q = {}\n    let let = 1\n    let q: scalar = {}\n",
+    "let q = {}\n",
+    "init:\n    let q = ({}\n    )\n    let r = {}\n",
+    "init:\n\tlet q = {}\n        let r = {}\n",
+    "init:\n    foreach p in c:\n        p.U = {}\n        p.V.x += {}\n        let r = p.U\n",
+    "init:\n    q = {}\n    q -= {}\n    q *= q\n    q /= 2\n",
+    "init:\n    q . x = {}\n    q.x.y = {}\n    q = = 1\n",
+    "init:\n    q = {}\n  q = {}\n",
+    "init:\n    q = {}\n    q += {}",
+    "init:\n    q.in = {}\n    let = {}\n    if = 1\n",
+    "init:\n    foreach p in c:\n        q = {}\n    output \"x\":\n        a = {}\n",
+    "q = {}\n",
+    "init:\n    q() = {}\n    q(a) = 1\n    q.f(a) = {}\n",
+]
+
+
+def test_let_fast_path_builds_what_the_lalr_parser_builds():
+    # random let statements (many of them wrong) in blocks, in runs, before errors and
+    # bad indentation: the same IR (spans, ann) and diagnostics as with every fast path off
+    rng = random.Random(11)
+    lexer, read, counting, outcomes = _counting_reads()
+    _lexer, assign_read, assign_counting, assign_outcomes = _counting_reads("assign")
+    lexer.let_read = counting
+    lexer.assign_read = assign_counting
+    try:
+        for _ in range(2500):
+            parts = [rng.choice(_LET_PARTS)]
+            for _k in range(rng.randint(0, 5)):
+                parts += [rng.choice(_LET_OPS), rng.choice(_LET_PARTS)]
+            context = rng.choice(_LET_CONTEXTS)
+            text = context.replace("{}", "".join(parts), 1).replace("{}", rng.choice(_LET_PARTS))
+            fast, plain = _with_and_without_fast_path(ps.parse, text)
+            assert _dump(fast[0]) == _dump(plain[0]), text
+            assert [(d.code, d.span, d.message) for d in fast[1]] == [(d.code, d.span, d.message) for d in plain[1]], text
+    finally:
+        lexer.let_read = read
+        lexer.assign_read = assign_read
+    # both ways were taken often
+    assert sum(outcomes) > 1000 and len(outcomes) - sum(outcomes) > 1000
+    assert sum(assign_outcomes) > 300 and len(assign_outcomes) - sum(assign_outcomes) > 300
+
+
+def test_let_fast_path_keeps_the_depth_limit():
+    # short expressions cannot reach it; a long one is measured (and then read by the
+    # LALR parser, which reports it)
+    for expr in ("1" + " + 1" * 200, "p" + ".x" * 200, "f(" * 99 + "1" + ")" * 99 + " + a" * 60, "-a⁻¹" * 60,
+                 "a" + " + a" * 140, "(" * 30 + "a" + ")" * 30 + " + b" * 20):
+        text = f"init:\n    let q = {expr}\n    let r = 1\n"
+        fast, plain = _with_and_without_fast_path(ps.parse, text)
+        assert _dump(fast[0]) == _dump(plain[0]) and fast[1] == plain[1], expr[:40]
+    prog, diags = ps.parse("init:\n    let q = " + "1 + " * 200 + "1\n")
+    assert [d.code for d in diags] == ["P004"]
+    prog, diags = ps.parse("init:\n    let q = " + "a + " * 100 + "a\n")  # long, 101 levels: read
+    assert diags == [] and prog.decls[0].body[0].span == ir.Span(2, 5, 2, 414)
+
+
+def test_let_fast_path_error_on_the_let_itself():
+    # a `let` where the parser cannot take one (after reductions): reported on the `let`,
+    # as without the fast path
+    for text in ("domain d = [0, 1] [m]\nlet q = 1\n", "init:\n    let q = 1\n    p.U = 2 let r = 1\n",
+                 "param a = 1\n    let q = 1\n", "init:\n    let q = 1\nlet r = 2\n    let s = 3\n"):
+        fast, plain = _with_and_without_fast_path(ps.parse, text)
+        assert _dump(fast[0]) == _dump(plain[0]), text
+        assert [(d.code, d.span, d.message) for d in fast[1]] == [(d.code, d.span, d.message) for d in plain[1]], text
+        assert fast[1], text

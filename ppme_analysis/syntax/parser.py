@@ -16,7 +16,14 @@ ours, for speed and for messages:
   expression, the lexer reads the whole expression itself and hands the parser its IR
   node as one token (a goto on ``expr``). It builds what the LALR parser and ``_Lower``
   would build, and leaves anything it does not cover, and every error, to them, so the
-  IR and the diagnostics are the same with it and without it (a test checks both).
+  IR and the diagnostics are the same with it and without it (a test checks both);
+- the statement fast path (``_statement_fast_path``), the same idea one level up: a
+  ``let NAME = expr`` or ``target op= expr`` line (the commonest lines) is read whole, in
+  one pass over its tokens, and given to the driver as one token carrying the statement;
+  the parse table gets a state for it that accepts what the LALR parser's state after
+  the line accepts, and a run of lets in one block is added to the block's list directly
+  (``_let_lane``). A line with anything else (a type, a unit, ∇ ∂ √, a reduction, a
+  bracket left open at the end of the line, any error) goes the usual way.
 
 The hot path (a token, a reduction, a node each cost a few microseconds, and a long
 program has 100,000s of them) avoids generic machinery: spans and the expression nodes
@@ -204,6 +211,12 @@ class PpmeLexer:
         self.fast_entries: dict = {}
         self.fast_read = None
         self.lower = None  # whose ``depth`` table learns the depth of a fast-read expression
+        # the statement fast path (``_statement_fast_path``), and whether `let` may follow one
+        self.let_read = None
+        self.let_done = None
+        self.assign_read = None
+        self.assign_state = None
+        self.let_next = None
         # a list to record every token read, as (type, value, line, column) (for tests)
         self.trace: list | None = None
 
@@ -217,6 +230,12 @@ class PpmeLexer:
             return False
         self.fast_entries, self.fast_read, analysis = built
         self.lower = lower
+        for k, v in _statement_fast_path(rows, self.keywords, self.punct, analysis).items():
+            setattr(self, k, v)
+        if self.let_read is not None and "LET" in rows[self.let_done] and self.keywords.get("let") == "LET":
+            # `let` after a let statement is the keyword: where the word `let` stands
+            # alone, as the token regex would read it
+            self.let_next = re.compile(rf"let(?![^\W{_SUPERSCRIPTS}])").match
         if analysis is not cached:
             tables["fast_path"] = analysis
             return True
@@ -254,8 +273,17 @@ class PpmeLexer:
         fast_read = self.fast_read
         trace = self.trace
         give_up_at = -1  # where the fast path last gave up: it is not tried again before that
+        let_read = self.let_read if trace is None else None
+        assign_read = self.assign_read if trace is None else None
+        assign_state = self.assign_state
+        let_next = self.let_next
+        held = None  # a newline the statement fast path has matched already
+        held_nl = False  # ... and that its token includes
         while pos < end:
-            m = match()
+            if held is None:
+                m = match()
+            else:
+                m, held = held, None
             if m is None:
                 pos = _BLANKS.match(text, pos).end()
                 if pos >= end:
@@ -279,10 +307,21 @@ class PpmeLexer:
                 if opened:
                     continue
                 line_tokens = 0
-                tok = Tok("_NL", value, nl_line, nl_col, line, nxt - line_start + 1, nl_pos, nxt)
+                tok = new_tok(Tok)  # Tok("_NL", value, nl_line, nl_col, line, ..., nl_pos, nxt)
+                tok.type = "_NL"
+                tok.value = value
+                tok.line = nl_line
+                tok.column = nl_col
+                tok.end_line = line
+                tok.end_column = nxt - line_start + 1
+                tok.start_pos = nl_pos
+                tok.end_pos = nxt
                 if trace is not None:
                     trace.append(("_NL", value, nl_line, nl_col))
-                yield tok
+                if held_nl:
+                    held_nl = False  # the newline of a `let!`, which the parser has taken
+                else:
+                    yield tok
                 indent_str = value[value.rfind("\n") + 1 :]
                 indent = indent_str.count(" ") + indent_str.count("\t") * 8
                 if indent > levels[-1]:
@@ -316,6 +355,55 @@ class PpmeLexer:
                 typ = "INT" if "INT" in acc and "NUMBER" not in acc and value.isdigit() else "NUMBER"
             else:
                 typ = _TOKEN_KINDS[kind]
+            if typ == "LET" and let_read is not None and line_tokens == 1 and not opened:
+                # a let statement: the rest of the line may be read whole, and the
+                # statement given to the parser as one token carrying its Let node
+                got = let_read(match, text, line, line_start)
+                if got is None:
+                    match = _TOKEN.scanner(text, nxt, end).match  # (back to just after `let`)
+                else:
+                    while True:
+                        name, node, held = got
+                        held_nl = True
+                        match = _TOKEN.scanner(text, held.end(), end).match  # (after the newline)
+                        sp = node.span
+                        tok = new_tok(Tok)
+                        tok.type = "let!"
+                        tok.value = _Let(name, None, node, _mkspan(line, col, sp.end_line, sp.end_col))
+                        tok.line = line
+                        tok.column = col
+                        tok.start_pos = pos  # (as the `let`; where its last token ends:)
+                        tok.end_line = sp.end_line
+                        tok.end_column = sp.end_col
+                        tok.end_pos = line_start + sp.end_col - 1
+                        self.last_real = tok
+                        pos = tok.end_pos
+                        yield tok
+                        # another `let` on the next line, at the same indentation (no
+                        # INDENT or DEDENT between): its newline is taken here, then the
+                        # statement is read as this one was
+                        s_nl, e_nl = held.span(_NL)
+                        if let_next is None or let_next(text, e_nl) is None:
+                            break
+                        value = text[s_nl:e_nl]
+                        k = value.rfind("\n")
+                        indent_str = value[k + 1 :]
+                        if indent_str.count(" ") + indent_str.count("\t") * 8 != levels[-1]:
+                            break
+                        line += value.count("\n")
+                        line_start = s_nl + k + 1
+                        held = None
+                        held_nl = False
+                        line_tokens = 1
+                        pos = e_nl
+                        col = e_nl - line_start + 1
+                        match()  # the `let`
+                        got = let_read(match, text, line, line_start)
+                        if got is None:  # the usual way, from the `let`
+                            line_tokens = 0
+                            match = _TOKEN.scanner(text, pos, end).match
+                            break
+                    continue
             entry = fast_entries.get(stack[-1])
             if entry is not None and typ in entry[1] and pos >= give_up_at:
                 # an expression starts here: read it whole if the fast path can. Where it
@@ -379,6 +467,29 @@ class PpmeLexer:
             if trace is not None:
                 trace.append((typ, value, line, col))
             yield tok
+            if typ == "NAME" and assign_read is not None and line_tokens == 1 and stack[-1] == assign_state and not opened:
+                # the parser took the name as a statement's first: the rest of an
+                # assignment may be read whole, as one token carrying the Assign node
+                got = assign_read(match, text, line, line_start, tok)
+                if got is None:
+                    match = _TOKEN.scanner(text, pos, end).match  # (back to just after the name)
+                    continue
+                node, held = got
+                held_nl = True
+                match = _TOKEN.scanner(text, held.end(), end).match  # (after the newline)
+                sp = node.value.span
+                tok = new_tok(Tok)
+                tok.type = "assign!"
+                tok.value = node
+                tok.line = line
+                tok.column = col
+                tok.start_pos = pos
+                tok.end_line = sp.end_line  # (where its last token ends)
+                tok.end_column = sp.end_col
+                tok.end_pos = line_start + sp.end_col - 1
+                self.last_real = tok
+                pos = tok.end_pos
+                yield tok
         while len(levels) > 1:
             levels.pop()
             yield Tok("_DEDENT", "", None, None, None, None, None, None)
@@ -1369,6 +1480,7 @@ def _expression_fast_path(rows, keywords: dict, punct: dict, analysis: dict | No
 
 
 _INF = float("inf")
+_NODE_TOKENS = frozenset(("expr", "let!", "assign!"))  # the tokens whose value is an IR node
 
 
 def _call_node(name: str, args: tuple, sp: ir.Span) -> ir.Expr:
@@ -1443,6 +1555,470 @@ def _analyse_expression_states(rows, keywords: dict, sigma: set, operand_start: 
         word_types[p] = types
         number_ok[p] = not any("INT" in a and "NUMBER" not in a for a in accs)
     return dict(entries=entries, func_ok=func_ok, word_types=word_types, number_ok=number_ok)
+
+
+# --------------------------------------------------------------------------- statements, fast
+
+
+def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict) -> dict:
+    """Readers for whole ``let NAME = expr`` and ``target op= expr`` statements, the
+    commonest lines of a program. Like the expression fast path they build exactly what
+    the LALR parser and ``_Lower`` would build and leave everything else to them: they
+    give up (return None) on a type, a unit, ∇ ∂ √, a reduction, a line break inside
+    brackets, anything they cannot type with certainty and an error of any kind.
+
+    ``let``: where the lexer types ``let`` as the keyword, the statement up to and with
+    its newline becomes one token, ``let!``, carrying the Let node. The parser's table
+    learns it (``rows`` is extended in place): where ``let`` is reduced on, so is
+    ``let!``; where ``let`` is shifted (always to the same state), ``let!`` goes to an
+    extra state, a copy of the state the LALR parser reaches after the statement's
+    newline where the ``let`` reduction takes the ready node. So the parser does the same
+    reductions, the lexer types the next token in a state accepting the same tokens, and
+    an error on the next token expects the same tokens; an error on ``let!`` itself is
+    reported on the ``let`` (``_Driver.parse``).
+
+    An assignment starts with a name, which may begin other things: the name is an
+    ordinary token, and where the parser has shifted it into the state of a statement's
+    first name (always the same state), the rest of the statement becomes one token,
+    ``assign!``, which that state shifts to an extra state as above (whose ``assign``
+    reduction takes the name and the ready node).
+
+    Returns ``dict(let_read, let_done, assign_read, assign_state)``: the readers, the
+    state after ``let!``, the state after a statement's first name; the readers are None
+    where the table does not have the expected shape (then those lines go the usual way)."""
+    none = dict(let_read=None, let_done=None, assign_read=None, assign_state=None)
+    LET, EQUAL = keywords.get("let"), punct.get("=")
+    if LET is None or EQUAL is None:  # pragma: no cover - another grammar
+        return none
+    word_types, func_ok, number_ok = analysis["word_types"], analysis["func_ok"], analysis["number_ok"]
+    LPAR, RPAR, COMMA, ATTR = punct["("], punct[")"], punct[","], punct["."]
+    MINUS, PLUS, NOT, IF, ELSE = punct["-"], punct["+"], keywords["not"], keywords["if"], keywords["else"]
+    NAME, FUNC, NUMBER, SUP, NL = "NAME", "FUNC", "NUMBER", "SUPERSCRIPT", "_NL"
+    infix_types = {punct[v] for v in _INFIX_PREC if v in punct} | {keywords["or"], keywords["and"]}
+    prefix_types = {MINUS, PLUS, NOT}
+    # what may follow an operand as an operand (juxtaposition); the rest of the primary
+    # starts (∇² ∇· ∇ √) are left to the other readers
+    juxtaposed = {NAME, FUNC, NUMBER, LPAR} | {punct[v] for v in ("∇²", "∇·", "∇", "√")}
+    normal = {op: _UNICODE_CMP.get(op, _POW.get(op, op)) for op in _INFIX_PREC}
+    # the infix operators by token type: precedence, and the operator in the IR
+    infix_prec = {punct.get(v, keywords.get(v)): p for v, p in _INFIX_PREC.items()}
+    infix_op = {punct.get(v, keywords.get(v)): normal[v] for v in _INFIX_PREC}
+    if set(infix_prec) != infix_types:  # pragma: no cover
+        return none
+    # an infix operator's entry on the operator stack, made once
+    infix_entry = {t: (p, False, infix_op[t], 0) for t, p in infix_prec.items()}
+    JUXTAPOSED = (7, False, "*", 0)
+    # every token the reader takes is one the analysis typed words after
+    taken = {NAME, FUNC, NUMBER, LPAR, RPAR, COMMA, ATTR, SUP, IF, ELSE} | prefix_types | infix_types
+    if not taken <= set(word_types) or not taken <= set(func_ok):  # pragma: no cover
+        return none
+    terminals = set(keywords.values()) | set(punct.values()) | {"FUNC", "NUMBER", "INT", "STRING", "SUPERSCRIPT"}
+    word_types, func_ok, number_ok = dict(word_types), dict(func_ok), dict(number_ok)
+
+    def first_typing(state) -> str | None:
+        """A key for word_types, func_ok and number_ok typing the expression's first
+        token as PpmeLexer does in ``state``, the state it is read in; None when a token
+        the reader takes first would not be accepted there."""
+        acc = rows[state]
+        if not {NAME, FUNC, NUMBER, LPAR} | prefix_types <= set(acc):
+            return None  # pragma: no cover
+        key = f"(first in {state})"
+        words = {}
+        for value, typ in keywords.items():
+            pair = []
+            for paren in (False, True):
+                t = typ  # (PpmeLexer's rule)
+                if t not in acc and ("NAME" in acc or "FUNC" in acc):
+                    t = FUNC if paren and "FUNC" in acc else NAME
+                pair.append(t)
+            words[value] = tuple(pair)
+        if {t for pair in words.values() for t in pair if t in acc} - {NAME, FUNC, NOT}:
+            return None  # pragma: no cover - a keyword that may start the expression
+        word_types[key] = words
+        func_ok[key] = "FUNC" in acc
+        number_ok[key] = not ("INT" in acc and "NUMBER" not in acc)
+        return key
+
+    def ends_with_newline(state) -> int | None:
+        """The state after ``expr _NL`` from ``state`` (after the expression only a newline)."""
+        after = rows[state].get("expr")
+        if type(after) is not int or set(rows[after]) != {"_NL"}:
+            return None  # pragma: no cover
+        done = rows[after]["_NL"]
+        return done if type(done) is int else None
+
+    def reduced_by(state, size, origin) -> bool:
+        # every action of the state reduces by that rule
+        return all(type(a) is tuple and a[:2] == (size, origin) for a in rows[state].values())
+
+    mkspan = _mkspan
+    limit = _LET_MAX_CHARS
+    no_words: dict = {}
+    # the token regex with the blanks before a token as a group of their own (group k + 1
+    # is _TOKEN's group k), for findall
+    find_tokens = re.compile(r"([ \t\f]*+)(?:" + _TOKEN_ALTERNATIVES + ")").findall
+    match_token = _TOKEN.match
+    END_OF_LINE = ("", "", "", "", "\n", "", "")
+    if (_WORD, _NUMBER, _PUNCT, _NL, _STRING, _SUPERSCRIPT) != (1, 2, 3, 4, 5, 6):  # pragma: no cover
+        return none
+    PAREN, CALL, COND, ORELSE = range(4)
+    WANT, AFTER, ATTR_NAME, CALL_LPAR, CALL_OPEN = range(5)
+    max_frames = MAX_PAREN_DEPTH - 10  # (brackets and conditionals: fewer brackets than that)
+
+    def expression(text, line, ls, prev, start):
+        """The expression (and the newline after it) whose text starts at ``start``;
+        ``prev`` types its first token (first_typing). Returns (node, the newline's
+        token regex match) or None.
+
+        One pass over the tokens: each is typed as PpmeLexer would type it (the first in
+        the state it is read in, the others from the token before, as
+        _expression_fast_path does), then taken by precedence climbing as expr/seq/primary
+        there do it, with a stack of the open brackets, calls and conditionals instead of
+        recursion, and without a depth table: a short expression cannot reach
+        MAX_EXPR_DEPTH, a long one's depth is measured once it is built."""
+        operands: list = []  # of the current sequence
+        ops: list = []  # (precedence, prefix?, operator, column of a prefix operator)
+        frames: list = []  # (PAREN, operands, ops, min_prec, column) | (CALL, ..., column, name, args) | (COND, then) | (ORELSE, then, cond)
+        min_prec = 1
+        mode = WANT
+        attr_ok = False  # the last operand is a primary (it may take .name)
+        # The tokens up to the end of the line (before a comment), all at once: findall
+        # skips what no token matches, so the positions (the sum of the lengths) are
+        # checked at the end, where the newline token must follow.
+        eol = text.find("\n", start)
+        hash_at = text.find("#", start, eol)
+        if hash_at >= 0:
+            eol = hash_at
+        elif text[eol - 1] == "\r":
+            eol -= 1
+        tokens = find_tokens(text, start, eol)
+        tokens.append(END_OF_LINE)
+        pos = start
+        try:
+            for blanks, word, number, symbol, nl, string, superscript in tokens:
+                s = pos + len(blanks)
+                # (a word not directly after a token the tree can take ends
+                # _expression_fast_path's list; here the tree below gives up on that
+                # token first, so a plain name needs no look-up. The text ends with a
+                # newline: text[e] exists after a word)
+                if word:
+                    value = word
+                    pos = e = s + len(word)
+                    if value in keywords:
+                        both = word_types.get(prev, no_words).get(value)
+                        if both is None:
+                            return None
+                        typ = both[1] if text[e] == "(" else both[0]
+                    elif text[e] == "(":
+                        ok = func_ok.get(prev)
+                        if ok is None:
+                            return None
+                        typ = FUNC if ok else NAME
+                    else:
+                        typ = NAME
+                elif symbol:
+                    value = symbol
+                    pos = e = s + len(symbol)
+                    typ = punct[value]
+                elif number:
+                    if not number_ok.get(prev):
+                        return None
+                    value = number
+                    pos = e = s + len(number)
+                    typ = NUMBER
+                elif superscript:
+                    value = superscript
+                    pos = e = s + len(superscript)
+                    typ = SUP
+                elif nl:
+                    typ = NL  # (END_OF_LINE)
+                else:
+                    return None  # a string
+                prev = typ
+                if mode:
+                    if mode == AFTER:
+                        # after an operand: .name, an operator, a superscript, a juxtaposed
+                        # operand, or the end of the sequence
+                        if typ == ATTR:
+                            if not attr_ok:
+                                return None
+                            mode = ATTR_NAME
+                            continue
+                        infix = infix_entry.get(typ)
+                        if infix is not None:
+                            prec = infix[0]
+                        elif typ in juxtaposed:
+                            prec = 7
+                        elif typ == SUP:
+                            base = operands[-1]
+                            v = _superscript_value(value)
+                            col = s - ls
+                            end = e - ls
+                            sp = mkspan(line, col, line, end)
+                            if v < 0:
+                                num = ir.Num(-v, span=ir.Span(line, col + 1, line, end))
+                                exponent = ir.Unary("-", num, span=sp)
+                            else:
+                                exponent = _Num(v, None, sp)
+                            bs = base.span
+                            operands[-1] = _BinOp("^", base, exponent, mkspan(bs.line, bs.col, line, end))
+                            attr_ok = False
+                            continue
+                        else:
+                            prec = 0  # the end of the sequence
+                        while ops:
+                            entry = ops[-1]
+                            top = entry[0]
+                            if top > prec or (top == prec and prec != 9):
+                                if top == 5 and prec == 5:  # comparisons do not chain
+                                    return None
+                                ops.pop()
+                                if entry[1]:
+                                    arg = operands[-1]
+                                    sp = arg.span
+                                    operands[-1] = _Unary(entry[2], arg, mkspan(line, entry[3], sp.end_line, sp.end_col))
+                                else:
+                                    right = operands.pop()
+                                    left = operands[-1]
+                                    lsp, rsp = left.span, right.span
+                                    operands[-1] = _BinOp(entry[2], left, right, mkspan(lsp.line, lsp.col, rsp.end_line, rsp.end_col))
+                            else:
+                                break
+                        if prec:
+                            if infix is not None:
+                                ops.append(infix)
+                                min_prec = 8 if prec == 9 else prec + 1
+                                mode = WANT
+                                continue
+                            # juxtaposition: this token starts the next operand, a primary
+                            ops.append(JUXTAPOSED)
+                            min_prec = 8
+                        else:
+                            # the end of a sequence: what ends it says what it was
+                            node = operands[0]
+                            if frames and frames[-1][0] == COND:
+                                if typ != ELSE:
+                                    return None
+                                frames[-1] = (ORELSE, frames[-1][1], node)
+                            elif typ == IF:  # node is the `then` of a conditional
+                                frames.append((COND, node))
+                            else:
+                                while frames and frames[-1][0] == ORELSE:
+                                    _kind, then, cond = frames.pop()
+                                    tsp, osp = then.span, node.span
+                                    node = IfExp(cond, then, node, span=mkspan(tsp.line, tsp.col, osp.end_line, osp.end_col))
+                                if not frames:
+                                    if typ != NL:
+                                        return None
+                                    # no character was skipped: the newline token is next
+                                    m = match_token(text, pos)
+                                    if m is None or m.lastindex != _NL:
+                                        return None
+                                    if eol - start > limit and (eol - start > 4000 or not _depth_at_most(node, MAX_EXPR_DEPTH)):
+                                        return None  # (each token is a character at least, and makes 3 nodes at most)
+                                    return node, m
+                                frame = frames[-1]
+                                if frame[0] == PAREN:
+                                    if typ != RPAR:
+                                        return None
+                                    frames.pop()
+                                    operands, ops, min_prec = frame[1], frame[2], frame[3]
+                                    node.span = mkspan(line, frame[4], line, e - ls)  # as _Lower.paren
+                                    operands.append(node)
+                                    attr_ok = True
+                                    continue
+                                frame[6].append(node)  # a call's argument
+                                if typ == RPAR:
+                                    frames.pop()
+                                    operands, ops, min_prec = frame[1], frame[2], frame[3]
+                                    operands.append(_call_node(frame[5], tuple(frame[6]), mkspan(line, frame[4], line, e - ls)))
+                                    attr_ok = True
+                                    continue
+                                if typ != COMMA:
+                                    return None
+                            # a new sequence: a condition, an else part or an argument
+                            operands, ops, min_prec = [], [], 1
+                            mode = WANT
+                            continue
+                    elif mode == ATTR_NAME:
+                        if typ != NAME:
+                            return None
+                        node = operands[-1]
+                        sp = node.span
+                        operands[-1] = _Attr(node, value, mkspan(sp.line, sp.col, line, e - ls))
+                        mode = AFTER
+                        continue
+                    elif mode == CALL_LPAR:  # (FUNC is a name directly followed by "(")
+                        if typ != LPAR:
+                            return None
+                        mode = CALL_OPEN
+                        continue
+                    elif typ == RPAR:  # CALL_OPEN: f()
+                        frame = frames.pop()
+                        operands, ops, min_prec = frame[1], frame[2], frame[3]
+                        operands.append(_call_node(frame[5], (), mkspan(line, frame[4], line, e - ls)))
+                        attr_ok = True
+                        mode = AFTER
+                        continue
+                # an operand: a prefix operator or a primary
+                if typ == NAME:
+                    operands.append(_Name(value, mkspan(line, s - ls, line, e - ls)))
+                elif typ in prefix_types:
+                    prec = 4 if value == "not" else 8
+                    if prec < min_prec:
+                        return None
+                    ops.append((prec, True, value, s - ls))
+                    min_prec = prec
+                    mode = WANT
+                    continue
+                elif typ == NUMBER:
+                    # _Lower._number (an int of too many digits: ValueError, below)
+                    if value.isdigit():
+                        number = int(value)
+                    else:
+                        number = float(value)
+                        if number == _INF:
+                            return None
+                    operands.append(_Num(number, None, mkspan(line, s - ls, line, e - ls)))
+                elif typ == LPAR:
+                    if len(frames) > max_frames:
+                        return None
+                    frames.append((PAREN, operands, ops, min_prec, s - ls))
+                    operands, ops, min_prec = [], [], 1
+                    mode = WANT
+                    continue
+                elif typ == FUNC:
+                    if len(frames) > max_frames:
+                        return None
+                    frames.append((CALL, operands, ops, min_prec, s - ls, value, []))
+                    operands, ops, min_prec = [], [], 1
+                    mode = CALL_LPAR
+                    continue
+                else:
+                    return None
+                attr_ok = True
+                mode = AFTER
+        except (_Bail, ValueError):  # a number out of range, a malformed operator: the LALR parser's
+            return None
+        return None  # the text ends without a newline, or a character no token matches
+
+    out = dict(none)
+    # ---- let NAME = expr
+    after_let = {row[LET] for row in rows if row is not None and type(row.get(LET)) is int}
+    t1 = after_let.pop() if len(after_let) == 1 else None
+    t2 = rows[t1].get("NAME") if t1 is not None else None
+    t3 = rows[t2].get(EQUAL) if type(t2) is int else None
+    done = ends_with_newline(t3) if type(t3) is int else None
+    let_first = first_typing(t3) if done is not None else None
+    if let_first is not None and not set(rows[t1]) & terminals and reduced_by(done, 5, "let"):
+        # (after `let` a word is always NAME)
+        # `let!` is `let` for the reductions before it, and shifts to the state after
+        # the newline, where the `let` reduction takes the ready node (its value)
+        let_done = len(rows)
+        rows.append({sym: (1, "let", None) for sym in rows[done]})
+        for row in rows:
+            act = row.get(LET) if row is not None else None
+            if act is not None:
+                row["let!"] = let_done if type(act) is int else act
+
+        def read_let(match, text, line, line_start):
+            """``NAME = expr`` and its newline, read with ``match`` (the lexer's scanner,
+            just after ``let``). Returns (the Let's name, its expression, the newline's
+            match) or None."""
+            m = match()
+            if m is None or m.lastindex != _WORD:
+                return None
+            name = m.group(_WORD)
+            m = match()
+            if m is None or m.lastindex != _PUNCT or m.group(_PUNCT) != "=":
+                return None
+            got = expression(text, line, line_start - 1, let_first, m.end())
+            return None if got is None else (name, got[0], got[1])
+
+        out.update(let_read=read_let, let_done=let_done)
+
+    # ---- target op= expr (target: NAME or NAME.NAME...)
+    starts = [row for row in rows[:len(rows)] if row is not None and type(row.get("assign")) is int]
+    first = {row.get("NAME") for row in starts}
+    after_target = {row.get("target") for row in starts}
+    if len(first) != 1 or len(after_target) != 1:
+        return out  # pragma: no cover
+    t_name, t_target = first.pop(), after_target.pop()
+    if type(t_name) is not int or type(t_target) is not int or not reduced_by(t_name, 1, "target"):
+        return out  # pragma: no cover
+    t_dot = rows[t_target].get(ATTR)
+    t_attr = rows[t_dot].get("NAME") if type(t_dot) is int else None
+    if type(t_attr) is not int or set(rows[t_dot]) & terminals or not reduced_by(t_attr, 3, "target"):
+        return out  # pragma: no cover - (after the dot a word is always NAME)
+    op_first = {}  # augop -> first_typing of the expression after it
+    done = None
+    for op in ("=", "+=", "-=", "*=", "/="):
+        t_op = rows[t_target].get(punct.get(op))
+        if type(t_op) is not int or not reduced_by(t_op, 1, "augop"):
+            return out  # pragma: no cover
+        key = first_typing(t_op)
+        t_expr = rows[t_target].get("augop")
+        d = ends_with_newline(t_expr) if type(t_expr) is int else None
+        if key is None or d is None or done not in (None, d):
+            return out  # pragma: no cover
+        op_first[op] = key
+        done = d
+    if not reduced_by(done, 4, "assign"):
+        return out  # pragma: no cover
+    assign_done = len(rows)
+    rows.append({sym: (2, "assign", _second) for sym in rows[done]})
+    rows[t_name]["assign!"] = assign_done
+
+    def read_assign(match, text, line, line_start, first):
+        """The rest of an assignment whose first name is the token ``first`` (the
+        lexer's scanner ``match`` is just after it) and its newline. Returns (the Assign,
+        the newline's match) or None."""
+        ls = line_start - 1
+        target = ir.Name(first.value, span=mkspan(first.line, first.column, first.end_line, first.end_column))
+        while True:
+            m = match()
+            if m is None or m.lastindex != _PUNCT:
+                return None
+            op = m.group(_PUNCT)
+            if op != ".":
+                break
+            m = match()
+            if m is None or m.lastindex != _WORD:
+                return None
+            s, e = m.span(_WORD)
+            sp = target.span
+            target = ir.Attr(target, text[s:e], span=mkspan(sp.line, sp.col, line, e - ls))
+        key = op_first.get(op)
+        if key is None:
+            return None
+        got = expression(text, line, ls, key, m.end())
+        if got is None:
+            return None
+        node, nl = got
+        sp, vs = target.span, node.span
+        return ir.Assign(target, op, node, span=mkspan(sp.line, sp.col, vs.end_line, vs.end_col)), nl
+
+    out.update(assign_read=read_assign, assign_state=t_name)
+    return out
+
+
+def _second(children):
+    return children[1]
+
+
+_LET_MAX_CHARS = 50  # a token has a character at least and makes 3 nodes at most: no deeper than MAX_EXPR_DEPTH
+
+
+def _depth_at_most(node: ir.Node, limit: int) -> bool:
+    """Whether the expression tree is at most ``limit`` levels deep (as _Lower counts
+    them, or deeper: a ⁻ superscript's Unary is a level here, not there)."""
+    work = [(node, 1)]
+    while work:
+        n, d = work.pop()
+        if d > limit:
+            return False
+        work.extend((k, d + 1) for k in n._child_list())
+    return True
 
 
 # --------------------------------------------------------------------------- the parser
@@ -1630,6 +2206,8 @@ def _compiled_filter(to_include, append_none, inner, tree_data=None):
             children.append(c[last])
             return build(children)
 
+        if tree_data is not None:  # what it does, for _let_lane
+            child_filter.appends = (first_i, last, tree_data)
         return child_filter
     if not rest:  # pragma: no cover - lark expands a lone list itself
         return None
@@ -1750,6 +2328,7 @@ def _get():
     lexer = PpmeLexer(tables["keywords"], tables["punct"])
     if lexer.use_fast_path(driver.rows, lower, tables) and cacheable:
         _save_tables(path, tables)  # with the fast path's table facts
+    driver.let_done = lexer.let_done
     st.update(lower=lower, lexer=lexer, terms=tables["literals"], driver=driver)
     return st
 
@@ -1784,6 +2363,8 @@ class _Driver:
     """
 
     def __init__(self, tables: dict, lower: _Lower):
+        self.let_done = None  # the state after a `let!` (see _statement_fast_path)
+        self.let_lanes: dict = {}  # (the two states under it) -> _let_lane's answer
         self.start_states = tables["start_states"]
         self.end_states = tables["end_states"]
         # rows[state][terminal or rule name]: lark's states are small ints, so a list
@@ -1816,17 +2397,34 @@ class _Driver:
         push_value = value_stack.append
         ps = _DriverState(self.conf, state_stack, value_stack)
         tok = None
+        let_done, lanes = self.let_done, self.let_lanes
         for tok in lexer.lex(text, ps):
             typ = tok.type
+            if typ == "let!" and state_stack[-1] == let_done and len(state_stack) > 2:
+                # a let statement after another: where the table only adds the one
+                # before to the block's list of statements (_let_lane), do just that
+                key = (state_stack[-3], state_stack[-2])
+                data = lanes.get(key, lanes)
+                if data is lanes:
+                    data = lanes[key] = _let_lane(rows, key[0], key[1], let_done)
+                if data is not None:
+                    block = value_stack[-2]
+                    if type(block) is _Tree and block.data == data:
+                        block.children.append(value_stack[-1])
+                        value_stack[-1] = tok.value
+                        continue
             while True:
                 try:  # (a subscript is cheaper than .get; a missing action is rare)
                     act = rows[state_stack[-1]][typ]
                 except KeyError:
+                    if typ == "let!":  # a statement read whole: the error is on its `let`
+                        t = tok
+                        tok = Tok("LET", "let", t.line, t.column, t.line, t.column + 3, t.start_pos, t.start_pos + 3)
                     raise _SyntaxStop(tok, {s for s in rows[state_stack[-1]] if s.isupper()}) from None
                 if type(act) is int:
                     push_state(act)
-                    # (an expression read whole by the lexer's fast path: its node)
-                    push_value(tok if typ != "expr" else tok.value)
+                    # (an expression or a statement read whole by the lexer: its node)
+                    push_value(tok if typ not in _NODE_TOKENS else tok.value)
                     break
                 size, origin, cb = act
                 if size == 1:  # the most common: replace the top in place
@@ -1863,6 +2461,38 @@ class _Driver:
             state_stack.append(rows[state_stack[-1]][origin])
             if state_stack[-1] == end_state:
                 return value_stack[-1]
+
+
+def _let_lane(rows, below: int, top: int, let_done: int):
+    """What the table does with a ``let!`` on the state after another (``let_done``),
+    with the states ``below`` and ``top`` under it: when that is reducing the statement
+    before to ``stmt`` and adding it to the block's list (a helper rule whose child
+    filter appends, see _compiled_filter), then shifting to ``let_done`` again, the name
+    of the list's rule; else None. Only these three states are consulted, so the answer
+    holds wherever they are the top of the stack."""
+    stack = [below, top, let_done]
+    data = None
+    while True:
+        act = rows[stack[-1]].get("let!")
+        if act is None:
+            return None
+        if type(act) is int:
+            stack.append(act)
+            break
+        size, origin, cb = act
+        if size == 1 and cb is None:
+            nxt = rows[stack[-2]].get(origin)
+        elif size == 2 and data is None and len(stack) >= 3 and getattr(cb, "appends", (None,))[:2] == (0, 1):
+            data = cb.appends[2]
+            del stack[-2:]
+            nxt = rows[stack[-1]].get(origin)
+            stack.append(None)
+        else:
+            return None
+        if type(nxt) is not int:
+            return None
+        stack[-1] = nxt
+    return data if stack == [below, top, let_done] else None
 
 
 # names lark gives to terminals, in words for error messages
@@ -2132,8 +2762,8 @@ def _more_block_errors(lines: list[str], a: int, b: int, error_line: int) -> lis
 
 
 def _program_span(text: str) -> ir.Span:
-    lines = text.split("\n")
-    return ir.Span(1, 1, len(lines), len(lines[-1]) + 1)
+    # (the number of lines and the length of the last, without splitting the text)
+    return ir.Span(1, 1, text.count("\n") + 1, len(text) - text.rfind("\n"))
 
 
 def parse_expr(text: str) -> tuple[ir.Expr | None, list[Diagnostic]]:
