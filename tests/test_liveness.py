@@ -543,3 +543,82 @@ def test_ghosts_and_unused_properties_match_the_reads(reads):
     assert set(g.dropped) == set(_PROPS) - read
     expected = sorted((line_of(src, f"{x}: scalar"), "L001") for x in set(_PROPS) - read)
     assert found(ctx) == expected
+
+
+# --------------------------------------------------------------------------- the model's caches
+
+_REBINDING = """\
+param k: [1/s] = 0.5
+param dt: [s] = 0.01
+domain box = [0, 1] x [0, 1] [m] periodic
+particles c on grid(4, 4) in box:
+    U: scalar [1] = 1
+    V: scalar [1] = 0
+neighbours nb of c cutoff 0.3 [m]
+timeloop step dt for 10:
+    foreach p in c:
+        let a = p.U + p.V
+        let b = a * p.U
+        if b > 0:
+            let a = b + p.V
+            p.V = a k dt
+        foreach q in neighbours(p, nb):
+            let b = q.U + a p.U
+            let p = b
+            p.V += p.U + p + a k dt
+        let p = 2
+        let a = p + b
+        p.U = a + p.U
+    print c (U, V) to "out"
+"""
+
+
+class _Forgetful(dict):
+    """A cache that never keeps anything: every look-up misses."""
+
+    def __setitem__(self, key, value):
+        pass
+
+    def setdefault(self, key, default=None):
+        return default
+
+
+def _model_dump(model):
+    order = {id(n): i for i, n in enumerate(model.program.walk())}
+
+    def ids(d):  # id(node) -> value, in walk order (ids are not stable across builds)
+        return sorted((order[k], v) for k, v in d.items())
+
+    return (
+        [(b.uid, b.kind, b.name, b.level, b.sets, b.nlist, b.outer) for b in model.bindings],
+        ids(model.sym),
+        ids({k: (sorted(reads), [order[id(x)] for x in events], flags)
+             for k, (reads, events, flags) in model.expr_info.items()}),
+        ids(model.op_info), ids(model.writes),
+        ids({k: sorted(v) for k, v in model.frame_writes.items()}),
+        [i for i, _ in ids(dict.fromkeys(model.pvar_base, 0))],
+    )
+
+
+@pytest.mark.parametrize("name", ["gray_scott", "lennard_jones", "dem_avalanche", "rebinding"])
+def test_scene_model_caches_change_nothing(name, monkeypatch):
+    # The model builder remembers what a name or p.U means in a block (_Env.plain and
+    # _Env.props, filled ahead for a let's own name): built without those memories, by
+    # looking every name up, the model must be the same, also when a name is bound again
+    # in the block (`let p` inside `foreach p`, a duplicate resolve reports).
+    from ppme_analysis.passes import liveness as L
+
+    src = _REBINDING if name == "rebinding" else scene(name)
+    ctx = check(src, stop_after="units")
+    cached = _model_dump(L._ModelBuilder(ctx.program).build())
+    plain_init = L._Env.__init__
+
+    def forgetful_init(self, *args, **kw):
+        plain_init(self, *args, **kw)
+        self.plain = _Forgetful()
+        self.props = _Forgetful()
+
+    monkeypatch.setattr(L._Env, "__init__", forgetful_init)
+    looked_up = _model_dump(L._ModelBuilder(ctx.program).build())
+    assert cached == looked_up
+    assert cached[1]  # (names were resolved at all)

@@ -617,3 +617,23 @@ def test_summaries_of_reductions_and_invariants_match_the_walk():
     # each for the division, the product and the sum inside the root
     (hoist,) = summarised[1]
     assert hoist[0][0] == "BinOp" and hoist[1][0] == "Integrate" and hoist[3] == 20 + 8 + 3
+
+
+# --------------------------------------------------------------------------- number literals
+
+
+def test_a_number_written_two_ways_is_one_operand():
+    # 2 and 2.0 are one number: sqrt(p.U / 2) is computed again as sqrt(p.U / 2.0); 3 is
+    # another number, so sqrt(p.U / 3) is a new value
+    src = rd("""\
+        foreach p in c:
+            let a = sqrt(p.U / 2) + sqrt(p.V^2 + 1)
+            let b = sqrt(p.U / 2.0) + sqrt(p.V^2.0 + 1)
+            let d = sqrt(p.U / 3)
+            p.W = (a + b + d) k
+    """)
+    ctx = lint(src)
+    line_b = line_of(src, "let b")
+    assert found(ctx) == [(line_b, "O002"), (line_b, "O002")]
+    first = [d for d in ctx.diagnostics if d.code == "O002"]
+    assert [d.span.col for d in first] == [17, 35]

@@ -735,3 +735,62 @@ def test_ascii_spelling_positions():
         ("N007", *at(src, "d(U)", offset=2)),
         ("N001", *at(src, "Q)")),
     ]
+
+
+# --------------------------------------------------------------------------- name spans
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from ppme_analysis.passes.resolve import SourceIndex  # noqa: E402
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    before=st.sampled_from(["", " ", "    ", "x", "_", "é"]),
+    keyword=st.sampled_from(["let", "foreach"]),
+    blanks=st.sampled_from(["", " ", "  ", "\t", " \t"]),
+    written=st.sampled_from(["a", "a1", "ab", "γn", "_t", "δ", "1a"]),
+    word=st.sampled_from(["a", "a1", "ab", "γn", "_t", "δ"]),
+    after=st.sampled_from(["", " = 1", "= 2", "x", "_", "1", " in c:", "\r"]),
+    cut=st.integers(min_value=0, max_value=3),
+    next_line=st.booleans(),
+)
+def test_name_after_keyword_is_what_the_general_search_finds(
+        before, keyword, blanks, written, word, after, cut, next_line):
+    # find_after_keyword and find take shortcuts for the usual layouts (`let a = ...`):
+    # wherever they answer, the answer is the general search's (a whole word after the
+    # keyword)
+    line = before + keyword + blanks + written + after
+    text = "param x: [1] = 1\n" + line + ("\nlet a = 2" if next_line else "")
+    start = len(before) + 1
+    end_col = max(start, len(line) + 1 - cut)
+    spans = [ir.Span(2, start, 2, end_col), ir.Span(2, start, 3, 4)]
+    for span in spans:
+        index = SourceIndex(text)
+        assert index.find_after_keyword(span, keyword, word) == index.search(span, word, after=(keyword,))
+        assert index.find(span, word, after=(keyword,)) == index.search(span, word, after=(keyword,))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    before=st.sampled_from(["", "  ", "x", "(", "é"]),
+    words=st.lists(st.sampled_from(["foreach", "p", "q", "in", "c", "neighbours", "(", "γn", "p_1"]),
+                   min_size=1, max_size=5),
+    seps=st.sampled_from([" ", "  ", "\t", ", "]),
+    after=st.sampled_from(["", ":", "x", " (p, nb):", "_"]),
+    nth=st.integers(min_value=0, max_value=1),
+    cut=st.integers(min_value=0, max_value=4),
+)
+def test_finding_a_word_after_words_is_what_the_search_finds(before, words, seps, after, nth, cut):
+    # find() answers the usual layout (the words one blank apart at the node's start)
+    # without searching: wherever it does, the answer is the word-by-word search's
+    line = before + seps.join(words) + after
+    text = "param x: [1] = 1\n" + line + "\nlet a = 2\n"
+    start = len(before) + 1
+    for span in (ir.Span(2, start, 2, max(start, len(line) + 1 - cut)), ir.Span(2, start, 3, 4),
+                 ir.Span(2, start, 2, start)):
+        index = SourceIndex(text)
+        *lead, word = words
+        assert index.find(span, word, after=tuple(lead), nth=nth) == \
+            index.search(span, word, after=tuple(lead), nth=nth)

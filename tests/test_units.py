@@ -642,3 +642,36 @@ def test_iterative_walk_gives_what_the_recursive_one_gives(path, monkeypatch):
     recursive = run()
     monkeypatch.setattr(U, "_MAX_RECURSION", -1)
     assert run() == recursive
+
+
+# --------------------------------------------------------------------------- powers and terms
+
+
+def test_integer_powers_have_the_unit_of_the_repeated_product():
+    # x², x^3 take a shortcut in the walk (an integer literal exponent); the unit must be
+    # what the product or the general rule gives: m^2 for r·r, m^3 for r·r·r, 1 for r^0
+    ctx = lint("""\
+        param dt: [s] = 0.1
+        domain box = [0, 1] x [0, 1] [m] periodic
+        particles c on grid(4, 4) in box:
+            r: scalar [m] = 1 [m]
+            w: scalar [1] = 0
+        timeloop step dt for 2:
+            foreach p in c:
+                let a = p.r^2
+                let b = p.r p.r
+                let c3 = p.r^3
+                let d = p.r p.r p.r
+                let e = p.r^(1 + 1)
+                let f = pow(p.r, 2)
+                let g = p.r^0
+                let h = p.r^-2
+                p.w = (a + b + e + f) / b + (c3 + d) / d + g + h b
+        """)
+    lets = {n.name: n for n in ctx.program.walk() if isinstance(n, ir.Let)}
+    m = LENGTH
+    want = {"a": m * m, "b": m * m, "c3": m * m * m, "d": m * m * m, "e": m * m, "f": m * m,
+            "g": DIMENSIONLESS, "h": DIMENSIONLESS / (m * m)}
+    assert {k: lets[k].ann["dim"] for k in want} == want
+    assert {k: lets[k].value.ann["dim"] for k in want} == want
+    assert [d for d in ctx.diagnostics if d.code.startswith("U")] == []

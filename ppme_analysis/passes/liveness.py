@@ -102,7 +102,7 @@ class _Env:
     """A lexical scope frame; ``bare`` = (set, uid) inside an integrator block,
     ``nlist`` = (list, uid of q) inside a neighbour loop (for contact names)."""
 
-    __slots__ = ("names", "parent", "bare", "nlist", "seen", "plain")
+    __slots__ = ("names", "parent", "bare", "nlist", "seen", "plain", "props")
 
     def __init__(self, parent=None, bare=None, nlist=None):
         self.names: dict[str, tuple] = {}
@@ -116,11 +116,15 @@ class _Env:
         # name -> what _ModelBuilder._name gives for it here, for the names that resolve
         # to one symbol (not a bare property nor a contact variable); forgotten likewise
         self.plain: dict[str, tuple] = {}
+        # particle variable name -> property name -> what _ModelBuilder._prop gives for
+        # p.U here (it follows from what the name p means); forgotten likewise
+        self.props: dict[str, dict[str, tuple]] = {}
 
     def bind(self, name: str, sym: tuple) -> None:
         self.names[name] = sym
         self.seen.pop(name, None)
         self.plain.pop(name, None)
+        self.props.pop(name, None)
 
 
 @dataclass
@@ -207,6 +211,7 @@ def scene_model(ctx: Context) -> SceneModel | None:
 class _ModelBuilder:
     def __init__(self, prog: ir.Program):
         self.m = SceneModel(prog)
+        self.sym = self.m.sym  # (looked up for every name)
         self.frames: list[ir.Node] = []  # enclosing loop frames (Foreach, Integrate)
         self.acc: set = set()  # what the expression being walked reads
         self.events: list = []  # its across-neighbour reads and operators, in pre-order
@@ -269,8 +274,30 @@ class _ModelBuilder:
 
     # ---- statements
     def _block(self, stmts, env: _Env) -> None:
+        m = self.m
+        bindings = m.bindings
+        level = len(self.frames) - 1
+        # the write sets of the enclosing frames (nested statements push and pop theirs)
+        frame_writes = [m.frame_writes[id(f)] for f in self.frames]
         for s in stmts:
-            self._stmt(s, env)
+            if s.__class__ is _Let:  # what _stmt does for a let (most statements), inline
+                self._expr(s.value, env)
+                uid = len(bindings)
+                name = s.name
+                bindings.append(Binding(uid, "local", name, s, level))
+                m.uid_of[id(s)] = uid
+                local = ("local", uid)
+                env.names[name] = local  # env.bind(name, local), inline
+                env.seen.pop(name, None)
+                env.props.pop(name, None)
+                syms = frozenset((local,))
+                m.writes[id(s)] = syms
+                # what _name gives for a read of it in this block (the usual next statement)
+                env.plain[name] = (syms, level, [local])
+                for fw in frame_writes:
+                    fw.add(local)
+            else:
+                self._stmt(s, env)
 
     def _new_binding(self, kind, name, node, **kw) -> Binding:
         b = Binding(len(self.m.bindings), kind, name, node, len(self.frames) - 1, **kw)
@@ -296,6 +323,8 @@ class _ModelBuilder:
             env.bind(name, local)
             syms = frozenset((local,))
             m.writes[id(s)] = syms
+            # what _name gives for a read of it in this block (the usual next statement)
+            env.plain[name] = (syms, len(self.frames) - 1, [local])
             frame_writes = m.frame_writes
             for f in self.frames:
                 frame_writes[id(f)].add(local)
@@ -421,25 +450,50 @@ class _ModelBuilder:
             if lt is _Num:
                 lc, ld, lf = 0, -1, 0
             elif lt is _Name and res and (got := env.plain.get(left.id)) is not None:
-                self.m.sym[id(left)] = got[0]
+                self.sym[id(left)] = got[0]
                 if got[2]:
                     self.acc.update(got[2])
-                lc, ld, lf = 0, got[1], _READS_F
+                lc, ld, lf = 0, got[1], 4  # _READS_F
+            elif (lt is _Attr and res and (base := left.value).__class__ is _Name
+                    and (got := env.props.get(base.id)) is not None
+                    and (got := got.get(left.attr)) is not None):
+                # p.U read here before: what _prop and the Attr case below give, inline
+                m = self.m
+                m.sym[id(left)] = got[0]
+                m.pvar_base.add(id(base))
+                if got[2]:
+                    self.acc.update(got[2])
+                if got[3]:
+                    self.events.append(left)
+                lc, ld, lf = 0, got[1], 4  # _READS_F
             else:
                 lc, ld, lf = v(left, env, rd, depth, res)
             rt = right.__class__
             if rt is _Num:
                 rc, rdep, rf = 0, -1, 0
             elif rt is _Name and res and (got := env.plain.get(right.id)) is not None:
-                self.m.sym[id(right)] = got[0]
+                self.sym[id(right)] = got[0]
                 if got[2]:
                     self.acc.update(got[2])
-                rc, rdep, rf = 0, got[1], _READS_F
+                rc, rdep, rf = 0, got[1], 4  # _READS_F
+            elif (rt is _Attr and res and (base := right.value).__class__ is _Name
+                    and (got := env.props.get(base.id)) is not None
+                    and (got := got.get(right.attr)) is not None):
+                m = self.m
+                m.sym[id(right)] = got[0]
+                m.pvar_base.add(id(base))
+                if got[2]:
+                    self.acc.update(got[2])
+                if got[3]:
+                    self.events.append(right)
+                rc, rdep, rf = 0, got[1], 4  # _READS_F
             else:
                 rc, rdep, rf = v(right, env, rd, depth, res)
             f = lf | rf
             dep = ld if ld > rdep else rdep
-            if n.op == "^" and not _small_int(n.right):
+            if n.op == "^" and not (
+                    (right.__class__ is _Num and right.value.__class__ is int and -8 <= right.value <= 8)
+                    or _small_int(right)):  # (x^2: a small int literal, the usual case, first)
                 cost = lc + rc + _EXPENSIVE_COST
                 f |= _INTEREST_F  # a power the operators pass merges
             else:
@@ -490,6 +544,18 @@ class _ModelBuilder:
             if not sub:
                 self.whole = False  # the old walks still look into it: let them
             for a in n.args:
+                ac = a.__class__
+                if ac is _Num:
+                    continue  # what _v gives for a number, (0, -1, 0), adds nothing
+                if ac is _Name and sub and (got := env.plain.get(a.id)) is not None:
+                    # a name resolved here before: what _v gives for it, inline
+                    self.sym[id(a)] = got[0]
+                    if got[2]:
+                        self.acc.update(got[2])
+                    f |= 4  # _READS_F
+                    if got[1] > dep:
+                        dep = got[1]
+                    continue
                 c, d, g = self._v(a, env, rd, depth, sub)
                 cost += c
                 f |= g
@@ -504,7 +570,14 @@ class _ModelBuilder:
             else:
                 cost += 1
         elif t is _Unary:
-            cost, dep, f = self._v(n.operand, env, rd, depth, res)
+            a = n.operand
+            if a.__class__ is _Name and res and (got := env.plain.get(a.id)) is not None:
+                self.sym[id(a)] = got[0]  # (a name resolved here before, inline)
+                if got[2]:
+                    self.acc.update(got[2])
+                cost, dep, f = 0, got[1], 4  # _READS_F
+            else:
+                cost, dep, f = self._v(a, env, rd, depth, res)
             if n.op == "not":
                 cost += 1
         elif t is _Diff:
@@ -541,6 +614,14 @@ class _ModelBuilder:
         elif t is _IfExp:
             cost, dep, f = self._v(n.cond, env, rd, depth, res)
             for c in (n.then, n.orelse):
+                if c.__class__ is _Name and res and (got := env.plain.get(c.id)) is not None:
+                    self.sym[id(c)] = got[0]  # (a name resolved here before, inline)
+                    if got[2]:
+                        self.acc.update(got[2])
+                    f |= 4  # _READS_F
+                    if got[1] > dep:
+                        dep = got[1]
+                    continue
                 c, d, g = self._v(c, env, rd, depth, res)
                 cost += c
                 f |= g
@@ -555,9 +636,10 @@ class _ModelBuilder:
                 f |= g
                 if d > dep:
                     dep = d
-        if not f & (_IMPURE_F | _DIFF_F | _READS_F) and t is not _Reduction:
+        if not f & 7 and t is not _Reduction:  # 7: _IMPURE_F | _DIFF_F | _READS_F
             cost = 0  # only literals: the compiler folds it
-        elif not f & (_IMPURE_F | _DIFF_F) and cost >= _HOIST_MIN_COST and dep + 2 <= depth + rd:
+        # (3: _IMPURE_F | _DIFF_F; 2: _HOIST_MIN_COST)
+        elif not f & 3 and cost >= 2 and dep + 2 <= depth + rd:
             f |= _INTEREST_F  # may be hoisted out of a loop (the operators pass decides)
         if f & _INTEREST_F:
             self.m.op_info[id(n)] = (cost, dep, f)
@@ -579,6 +661,10 @@ class _ModelBuilder:
             props = [("prop", st, n.attr) for st in b.sets if n.attr in m.props[st]]
             got = self.prop_syms[(s, n.attr)] = (
                 frozenset(props + [s]), b.level, props, b.kind == "neighbour")
+        cache = env.props.get(base.id)
+        if cache is None:
+            cache = env.props[base.id] = {}
+        cache[n.attr] = got
         m.sym[id(n)] = got[0]
         m.pvar_base.add(id(base))
         return got
@@ -696,6 +782,9 @@ _OP_IMPURE = frozenset(("random", "gauss", "removed"))
 _HOIST_MIN_COST = 2
 _EXPENSIVE_COST, _BIG_COST = 8, 20
 _IMPURE_F, _DIFF_F, _READS_F, _INTEREST_F = 1, 2, 4, 8
+# (_ModelBuilder._v spells _IMPURE_F | _DIFF_F | _READS_F as 7, _IMPURE_F | _DIFF_F as 3,
+# _HOIST_MIN_COST as 2 and _READS_F as 4: one constant instead of global look-ups per node)
+assert (_IMPURE_F | _DIFF_F | _READS_F, _IMPURE_F | _DIFF_F, _HOIST_MIN_COST, _READS_F) == (7, 3, 2, 4)
 _NO_READS = frozenset()
 
 
@@ -1200,12 +1289,36 @@ class _Liveness:
         (readable through that particle only). Returns the props it writes for every
         particle of their set (definitely, on every path)."""
         done: set = set()
-        writes = self.m.writes
+        m = self.m
+        writes = m.writes
+        expr_info = m.expr_info
+        deps = self.deps
+        written = self.written
+        write_stmts = self.write_stmts
         for s in stmts:
             if s.__class__ is _Let:  # the most common statement: _stmt inline
-                r = self._reads(s.value)
-                self._use(r, s, through)
-                self._write(s, writes.get(id(s), ()), r, ctl)
+                value = s.value
+                info = expr_info.get(id(value)) if value is not None else None
+                if info is not None and not info[1]:
+                    r = info[0]  # what _reads gives for a summary without events
+                else:
+                    r = self._reads(value)
+                for x in r:
+                    if x[0] != "local":  # (_use does nothing for a local)
+                        self._use(r, s, through)
+                        break
+                else:
+                    self.read_any |= r
+                targets = writes.get(id(s), ())
+                for t in targets:  # _write(s, targets, r, ctl), inline
+                    dep = deps.get(t)
+                    if dep is None:
+                        dep = deps[t] = set()
+                    dep |= r
+                    if ctl:
+                        dep |= ctl
+                written.update(targets)
+                write_stmts.append((s, targets))
                 continue
             got = self._stmt(s, ctl, through)
             if got:
@@ -1337,8 +1450,9 @@ class _Liveness:
         readers = _Readers(self.deps)  # who reads whom: only asked for L006 messages
 
         # every symbol named anywhere (the model shares one frozenset between the names
-        # resolving to the same symbol: union each distinct one once)
-        all_syms: set = set().union(*{id(s): s for s in m.sym.values()}.values())
+        # resolving to the same symbol: union each distinct one once; only asked whether
+        # a symbol is in it)
+        all_syms: set = set().union(*set(m.sym.values()))
         all_syms |= self.read_any | self.written
 
         # properties

@@ -337,10 +337,15 @@ class OperatorsPass(Pass):
         walker = _Operators(ctx, model)
         try:
             with no_gc():
-                walker.run()
+                try:
+                    walker.run()
+                finally:
+                    ctx.facts["operators"] = walker.facts
+                    # the walk's tables (structural keys, available values) go while the
+                    # collector is off, so the collection after the pass does not walk them
+                    walker.__dict__.clear()
         except RecursionError:  # absurdly deep statement nesting: report what we have
             pass
-        ctx.facts["operators"] = walker.facts
 
 
 class _Operators:
@@ -350,6 +355,7 @@ class _Operators:
         self.facts = OperatorFacts()
         self.intern: dict[tuple, int] = {}
         self.keys: dict[int, int] = {}  # id(node) -> its structural key (see _key)
+        self.num_keys: dict = {}  # a number literal's value -> the key of ("N", value, None)
         self.bound: dict[frozenset, tuple] = {}  # a name's symbols -> the bindings in them
         # a name's symbols -> (its name or property, Name or Attr, p of p.U, its key)
         self.leaf_keys: dict[frozenset, tuple] = {}
@@ -438,10 +444,16 @@ class _Operators:
     # ---- statements
     def _block(self, stmts) -> None:
         writes = self.m.writes
+        last = self.ver
         for s in stmts:
             if s.__class__ is _Let:  # the most common statement: _stmt inline
                 self._expr(s.value)
-                self._bump(writes.get(id(s)))
+                syms = writes.get(id(s))
+                if syms:  # _bump(syms), inline
+                    t = self.clock
+                    for x in syms:
+                        last[x] = t
+                    self.clock = t + 1
             else:
                 self._stmt(s)
 
@@ -655,14 +667,12 @@ class _Operators:
                 # an expensive pure call that reads something (else the compiler folds it)
                 if (n.func in EXPENSIVE and n.func not in externs and not f & _IMPURE_F
                         and f & (_DIFF_F | _READS_F)
-                        and self._repeat(n, True, _LazyInfo(self, n, dep, True, cost, False,
-                                                            bool(f & _DIFF_F)))):
+                        and self._repeat_key(n, True, self._key(n), None)):
                     continue  # a repeat: its parts are part of the repeat
             elif t is _BinOp:
                 if (n.op == "^" and not f & _IMPURE_F and f & (_DIFF_F | _READS_F)
                         and not _small_int(n.right)
-                        and self._repeat(n, False, _LazyInfo(self, n, dep, True, cost, False,
-                                                             bool(f & _DIFF_F)))):
+                        and self._repeat_key(n, False, self._key(n), None)):
                     continue
             elif t is _Diff:
                 if self._diff(n, self._lazy_info(n, cost, dep, f)):
@@ -697,8 +707,22 @@ class _Operators:
 
     def _k(self, n) -> int:
         t = type(n)
-        syms = self.m.sym.get(id(n))
-        if syms is not None and (t is ir.Attr or t is ir.Name):
+        if t is ir.BinOp:  # the most common inner node first
+            lk = self._k(n.left)
+            r = n.right
+            if r.__class__ is ir.Num and r.unit is None:  # x^2, x/2: the number inline
+                # the key of ("N", value, None), by value (a dict compares keys as the
+                # tuple compares its items, so 2 and 2.0 share one, as there)
+                rk = self.num_keys.get(r.value)
+                if rk is None:
+                    intern = self.intern
+                    rk = self.num_keys[r.value] = intern.setdefault(("N", r.value, None), len(intern))
+            else:
+                rk = self._k(r)
+            intern = self.intern
+            return intern.setdefault(("b", n.op, lk, rk), len(intern))
+        syms = self.m.sym.get(id(n)) if t is ir.Attr or t is ir.Name else None
+        if syms is not None:
             # the key of a name (property access) read before with these symbols
             word = n.id if t is ir.Name else n.attr
             known = self.leaf_keys.get(syms)
@@ -732,7 +756,11 @@ class _Operators:
         elif t is ir.Name:
             tag = ("n", n.id)
         elif t is ir.Call:
-            tag = ("c", n.func, *[self._k(c) for c in n.args])
+            args = n.args
+            if len(args) == 1:  # sqrt(x): no list of one
+                tag = ("c", n.func, self._k(args[0]))
+            else:
+                tag = ("c", n.func, *[self._k(c) for c in args])
         elif t is ir.Unary:
             tag = ("u", n.op, self._k(n.operand))
         elif t is ir.Attr:
@@ -816,11 +844,15 @@ class _Operators:
     def _repeat(self, n, is_call: bool, ni) -> bool:
         """_candidate of an expensive pure call (``is_call``) or a non-integer power that
         is no literal."""
-        key = ("val", ni.key)
+        return self._repeat_key(n, is_call, ni.key, None if ni.__class__ is _LazyInfo else ni.reads)
+
+    def _repeat_key(self, n, is_call: bool, structural_key: int, reads) -> bool:
+        """_repeat of a value of this structural key; ``reads`` None: found when a
+        lookup needs them (a summarised node)."""
+        key = ("val", structural_key)
         first = self._lookup(key)
         if first is None:
-            # (the reads of a summarised node are found when a lookup needs them)
-            self._add(key, n, None if ni.__class__ is _LazyInfo else ni.reads)
+            self._add(key, n, reads)
             return False
         g = first.group
         if g is None:

@@ -460,7 +460,8 @@ class SourceIndex:
         # the offset of each line's start (after every "\n"), as re.finditer would give
         starts = [0]
         acc = 0
-        for length in map(len, self.text.split("\n")):
+        self.lines = self.text.split("\n")  # (a short line is faster to look into)
+        for length in map(len, self.lines):
             acc += length + 1
             starts.append(acc)
         starts.pop()
@@ -478,6 +479,22 @@ class SourceIndex:
         line = span.line
         starts = self.starts
         if line and word and line <= len(starts) and span.col >= 1:
+            # The most common layout first, looked at in the node's line: `keyword word`
+            # with one blank, the node on one line. (The character before the line's
+            # first and after its last is a line break or nothing: no word character,
+            # as the checks below find in the whole text.)
+            ltext = self.lines[line - 1]
+            c0 = span.col - 1
+            q = c0 + len(keyword) + 1
+            end = q + len(word)
+            if (span.end_line == line and end < span.end_col and ltext.startswith(keyword, c0)
+                    and ltext.startswith(word, q) and ltext[q - 1] == " "):
+                before = ltext[c0 - 1] if c0 else " "
+                after = ltext[end] if end < len(ltext) else " "
+                first = word[0]
+                if (not (before.isalnum() or before == "_" or after.isalnum() or after == "_")
+                        and (first.isalnum() or first == "_")):
+                    return _make_span(line, q + 1, line, end + 1)
             text = self.text
             lo = starts[line - 1] + span.col - 1  # the node's start, not clamped
             k = lo + len(keyword)
@@ -513,6 +530,31 @@ class SourceIndex:
         ``after`` (each found in turn); ``span`` itself when it is not there."""
         if not span.line or not word:
             return span
+        if nth == 0 and span.line <= len(self.lines) and span.col >= 1:
+            # The usual layout: the node's line starts with the words, one blank apart
+            # (`foreach p in c`). Each whole-word search then finds the next of them, so
+            # the answer follows without searching (what search() would find).
+            phrase = " ".join(after) + " " + word if after else word
+            ltext = self.lines[span.line - 1]
+            c0 = span.col - 1
+            if ltext.startswith(phrase, c0):
+                end = c0 + len(phrase)
+                before = ltext[c0 - 1] if c0 else " "  # (a line break before the line)
+                next_char = ltext[end] if end < len(ltext) else " "
+                if (not (before.isalnum() or before == "_" or next_char.isalnum() or next_char == "_")
+                        and _is_word(word) and all(_is_word(w) for w in after)):
+                    lo = self.offset(span.line, span.col)
+                    hi = self.offset(span.end_line, span.end_col)
+                    if hi <= lo:
+                        hi = len(self.text)
+                    if lo + len(phrase) <= hi:
+                        return ir.Span(span.line, end - len(word) + 1, span.line, end + 1)
+        return self.search(span, word, after, nth)
+
+    def search(self, span: ir.Span, word: str, after: tuple[str, ...] = (), nth: int = 0) -> ir.Span:
+        """``find`` by searching the text, word by word, with regular expressions."""
+        if not span.line or not word:
+            return span
         lo = self.offset(span.line, span.col)
         hi = self.offset(span.end_line, span.end_col)
         if hi <= lo:
@@ -537,6 +579,11 @@ _WORDS: dict[str, re.Pattern] = {}
 
 
 _make_span = ir.new_span
+
+
+def _is_word(w: str) -> bool:
+    """Whether ``w`` is all word characters (what \\w matches: alphanumeric or "_")."""
+    return w.replace("_", "a").isalnum()
 
 
 def _word(w: str) -> re.Pattern:
@@ -626,6 +673,7 @@ class ResolvePass(Pass):
             r = Resolver(ctx)
             ctx.facts["resolve"] = r.table
             r.run()
+            del r  # its working tables (the source's lines, ...) go while the collector is off
 
 
 class Resolver:
@@ -844,8 +892,28 @@ class Resolver:
             if isinstance(s, ir.Let):
                 scope.pending.setdefault(s.name, s)
         w = _replace(where, scope=scope)
+        # what expr() passes on for this block's expressions
+        inner = None if scope is self._globals or scope is self._builtins else scope.symbols
+        find_name = self.src.find_after_keyword
         for s in stmts:
-            self.stmt(s, w)
+            if s.__class__ is _Let and (s.type is None or s.type.kind is None):
+                # stmt() of the usual let, inline
+                if s.value is not None:
+                    self._expr(s.value, w, 0, inner)
+                sym = S.Symbol(s.name, _LOCAL, s, None, find_name(s.span, "let", s.name))
+                block_symbols = scope.symbols
+                first = block_symbols.get(s.name)
+                if first is not None:
+                    self.report(DuplicateDefinition, sym.span, what=first.kind_word, id=s.name,
+                                owner=" in this block",
+                                first=f"first defined at line {first.span.line or '?'}")
+                    s.ann["symbol"] = first
+                    continue
+                block_symbols[s.name] = sym  # what table.add does for a new name
+                self.table.symbols.append(sym)
+                s.ann["symbol"] = sym
+            else:
+                self.stmt(s, w)
         return scope
 
     def stmt(self, s: ir.Stmt, w: Where) -> None:
@@ -1444,7 +1512,7 @@ _NO_PROPS: dict = {}
 _LOCAL, _PARTICLE_VAR = S.LOCAL, S.PARTICLE_VAR
 _BinOp, _Name, _Num, _Attr, _Call, _Reduction, _Expr = (
     ir.BinOp, ir.Name, ir.Num, ir.Attr, ir.Call, ir.Reduction, ir.Expr)
-_Unary, _IfExp = ir.Unary, ir.IfExp
+_Unary, _IfExp, _Let = ir.Unary, ir.IfExp, ir.Let
 # Kinds of names that are plain values: reading one needs no further check.
 _PLAIN_VALUES = frozenset((S.LOCAL, S.PARAM, S.PROPERTY))
 # Deeper expressions than this are resolved by the iterative walker (the parser caps the

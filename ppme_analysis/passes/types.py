@@ -237,6 +237,7 @@ _SCALAR, _INTEGER, _SCALAR_T, _INTEGER_T = T.SCALAR, T.INTEGER, T.SCALAR_T, T.IN
 _MAX_RECURSION = 200  # deeper expressions are typed by Typer.expr_iterative
 _REAL_ARGS = (B.REAL,)
 _Call, _Unary, _BOOLEAN_T, _COMPARE_OPS = ir.Call, ir.Unary, T.BOOLEAN_T, ir.COMPARE_OPS
+_Let = ir.Let
 
 DIFF_WORDS = {"lap": "∇²", "grad": "∇", "div": "∇·", "partial": "∂/∂"}
 
@@ -383,7 +384,17 @@ class Typer:
     # ------------------------------------------------------------------ statements
     def stmts(self, body) -> None:
         for s in body:
-            self.stmt(s)
+            if s.__class__ is _Let:  # stmt() of a let, inline (most statements)
+                t = self._expr(s.value, 0) if s.value is not None else None
+                sym = s.ann.get("symbol")
+                if sym is None or sym.node is not s:
+                    continue
+                if sym.type is not None:  # declared: let x: vector = ...
+                    self.store(sym.type, s.value, t, f"local '{s.name}'")
+                elif t is not None and t.is_value:
+                    sym.type = t
+            else:
+                self.stmt(s)
 
     def stmt(self, s: ir.Stmt) -> None:
         if isinstance(s, ir.Let):

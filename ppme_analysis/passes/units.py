@@ -566,7 +566,7 @@ def _bare_literal(e) -> bool:
 def _same_dim(nodes, tget) -> bool:
     first = None
     for n in nodes:
-        t = tget(id(n), ERR)
+        t = tget(n)
         if t.__class__ is not Dim or (first is not None and t is not first):
             return False
         first = t
@@ -612,6 +612,7 @@ def _product_factors(e) -> list:
 _COMPONENTS = ("x", "y", "z")
 _Name, _Num, _BinOp, _Unary, _IfExp, _Reduction, _Attr, _Call = (
     ir.Name, ir.Num, ir.BinOp, ir.Unary, ir.IfExp, ir.Reduction, ir.Attr, ir.Call)
+_Let = ir.Let
 _MAX_RECURSION = 200  # deeper subtrees are evaluated by _Inference._walk
 
 
@@ -635,9 +636,15 @@ class UnitsPass(Pass):
             # statements nested beyond Python's stack: the parser reports the nesting
             ctx.facts.setdefault("units", {})
         finally:
-            if gc_was_on:
-                gc.enable()
-            inf.db.save()
+            try:
+                inf.db.save()
+            finally:
+                # drop the pass's working tables (a dict per evaluated node and the like)
+                # while the collector is still off: freed by reference counting, they are
+                # not walked by the collection that follows the pass
+                inf.__dict__.clear()
+                if gc_was_on:
+                    gc.enable()
 
 
 class _Inference:
@@ -678,6 +685,7 @@ class _Inference:
         self._lists: tuple = ([], [], [])  # what _eval collects while it walks (see there)
         self._mixed = False  # whether the sum being evaluated met two units (see _ev)
         self._propcache: dict[int, object] = {}  # id(property Symbol) -> term of p.U
+        self._local_dims_found: dict | None = None
 
     # ------------------------------------------------------------------ entry
 
@@ -917,10 +925,12 @@ class _Inference:
         self._expect(value, target, label, "U002")
 
     def _set_term(self, n, t) -> None:
-        self.terms[id(n)] = t
+        # (see _t: a Dim term lives in ann["dim"] only)
         if t.__class__ is Dim:
+            self.terms.pop(id(n), None)
             n.ann["dim"] = t
         else:
+            self.terms[id(n)] = t
             n.ann.pop("dim", None)
             self.pending_nodes.append(n)
 
@@ -975,11 +985,32 @@ class _Inference:
         self.local_scopes.append({})
         self.particle_vars.append({})
         try:
-            for s in body:
-                self._stmt(s)
+            self._body(body)
         finally:
             self.local_scopes.pop()
             self.particle_vars.pop()
+
+    def _body(self, body) -> None:
+        """_stmt of each statement of a block whose scopes are pushed, with the let
+        without a declared type (most statements) inline: what _let does for it."""
+        lets = self.lets
+        let_nodes = self.let_nodes
+        scope = self.local_scopes[-1]  # (nested blocks push and pop their own)
+        symcache = self._symcache
+        for s in body:
+            if s.__class__ is _Let and s.type is None and s.value is not None:
+                term = self._eval(s.value)
+                if term is ANY:  # let x = 0: what x later meets says its unit
+                    term = self._new_var("local", s.name, s, DIMENSIONLESS, report=False)
+                    self._set_term(s.value, term)
+                lets[id(s)] = term
+                let_nodes.append(s)
+                scope[s.name] = term
+                sym = s.ann.get("symbol")
+                if sym is not None and getattr(sym, "node", None) is s and sym.kind == "local":
+                    symcache[id(sym)] = term  # what every later read of the local gets
+            else:
+                self._stmt(s)
 
     def _stmt(self, s) -> None:
         if isinstance(s, ir.Let):
@@ -998,8 +1029,7 @@ class _Inference:
             self.local_scopes.append({})
             self.particle_vars.append({s.var: sets})
             try:
-                for st in s.body:
-                    self._stmt(st)
+                self._body(s.body)
             finally:
                 self.local_scopes.pop()
                 self.particle_vars.pop()
@@ -1210,10 +1240,10 @@ class _Inference:
                 else:
                     b, a = self._ev(k, None, kid_in_sum, depth + 1), b
                     continue
-                terms[id(k)] = r  # (ids are stable: the program keeps every node alive)
                 if r.__class__ is Dim:
                     k.ann["dim"] = r
                 else:
+                    terms[id(k)] = r  # (ids are stable: the program keeps every node alive)
                     self.pending_nodes.append(k)
                 b, a = r, b
             if c is _BinOp:
@@ -1240,6 +1270,9 @@ class _Inference:
                         r = a * b
                     elif op == "/":
                         r = a / b
+                    elif (op == "^" and b is DIMENSIONLESS and (e := node.right).__class__ is _Num
+                            and e.unit is None and e.value.__class__ is int):
+                        r = a ** e.value  # x², x^3: what _power gives for an integer literal
                     else:
                         r = self._binop(node, a, b)
                 else:
@@ -1248,10 +1281,10 @@ class _Inference:
                 r = self._rule(node)
                 if c is _Reduction:
                     self.particle_vars.pop()
-        self.terms[id(node)] = r
         if r.__class__ is Dim:
             node.ann["dim"] = r
         else:
+            self.terms[id(node)] = r
             self.pending_nodes.append(node)
         return r
 
@@ -1264,10 +1297,10 @@ class _Inference:
                 r = self._name_term(node, sym)
         else:
             r = (ANY if node.value == 0 else DIMENSIONLESS) if node.unit is None else self._rule(node)
-        self.terms[id(node)] = r
         if r.__class__ is Dim:
             node.ann["dim"] = r
         else:
+            self.terms[id(node)] = r
             self.pending_nodes.append(node)
         return r
 
@@ -1313,7 +1346,7 @@ class _Inference:
         Num, Name = ir.Num, ir.Name
         pending = self.pending_nodes
         symcache = self._symcache
-        tget = terms.get
+        tget = self._t
         Attr = ir.Attr
         # Only subtrees deeper than the parser makes come here (_ev is the fast path).
         while stack:
@@ -1321,9 +1354,9 @@ class _Inference:
             c = node.__class__
             if done:
                 if c is BinOp:
-                    r = self._binop(node, tget(id(node.left), ERR), tget(id(node.right), ERR))
+                    r = self._binop(node, tget(node.left), tget(node.right))
                 elif c is Unary and node.op != "not":
-                    r = tget(id(node.operand), ERR)
+                    r = tget(node.operand)
                 else:
                     r = rule(node)
                     if c is Reduction:
@@ -1375,21 +1408,21 @@ class _Inference:
                 for k in reversed(self._kids(node)):
                     stack.append((k, False, None, False))
                 continue
-            terms[id(node)] = r  # (ids are stable: the program keeps every node alive)
             if r.__class__ is Dim:
                 node.ann["dim"] = r
             else:
+                terms[id(node)] = r  # (ids are stable: the program keeps every node alive)
                 pending.append(node)
             if exp is not None and not in_sum:
                 direct.append((node, exp))
-        return tget(id(root), ERR)
+        return tget(root)
 
     def _finish_checks(self, sums: list, ifs: list, direct: list) -> None:
         # Checks whose sides are already the same Dim can neither fail nor determine an
         # unknown: most of them, so they are not even recorded.
         if not sums and not ifs and not direct:
             return
-        tget = self.terms.get
+        tget = self._t
         checks = self.checks
         for entry in sums:
             if entry is None:
@@ -1399,7 +1432,7 @@ class _Inference:
             if exp is not None:
                 want = exp.term
                 for leaf in leaves:
-                    t = tget(id(leaf), ERR)
+                    t = tget(leaf)
                     if t is not want or t.__class__ is not Dim:
                         checks.append(Check(exp.code, leaf, t, want, b_label=exp.label, args=exp.args))
             elif not _same_dim(leaves, tget):
@@ -1409,7 +1442,7 @@ class _Inference:
             if not _same_dim(pair, tget):
                 checks.append(Check("U001", pair, None, None))
         for node, exp in direct:
-            t = tget(id(node), ERR)
+            t = tget(node)
             if t is not exp.term or t.__class__ is not Dim:
                 checks.append(Check(exp.code, node, t, exp.term, b_label=exp.label, args=exp.args))
 
@@ -1444,7 +1477,10 @@ class _Inference:
         return self._particle_sets(name.id) is not None
 
     def _t(self, n):
-        return self.terms.get(id(n), ERR)
+        # The term of an evaluated node: a Dim is kept in ann["dim"] only (most terms;
+        # no table entry per node), any other term in self.terms.
+        t = self.terms.get(id(n))
+        return t if t is not None else n.ann.get("dim", ERR)
 
     def _rule(self, n):
         c = n.__class__
@@ -1863,8 +1899,9 @@ class _Inference:
         subst = self._subst
         # dims on every evaluated expression
         terms = self.terms
+        term = self._t
         for node in self.pending_nodes:  # the others got their Dim while evaluated
-            t = terms.get(id(node), ERR)
+            t = term(node)
             d = t if t.__class__ is Dim else subst(t)
             if d is not None:
                 node.ann["dim"] = d
@@ -1886,11 +1923,14 @@ class _Inference:
                 continue
             self._report_check(ch, da, db)
         lets = self.lets
+        local_dims = self._local_dims_found = {}  # facts["units"]["locals"] (_local_dims)
         for s in self.let_nodes:
             t = lets.get(id(s), ERR)
             d = t if t.__class__ is Dim else subst(t)
             if d is not None:
                 s.ann["dim"] = d
+            sp = s.span
+            local_dims[(s.name, sp.line, sp.col)] = d
         # unknowns: inferred (info, with a fix) or undetermined (warning)
         for v in self.vars:
             if not v.report:
@@ -1930,7 +1970,7 @@ class _Inference:
     def _report_group(self, ch: Check) -> None:
         first = None
         for leaf in ch.node:  # the usual case: every term already the same Dim
-            t = self.terms.get(id(leaf), ERR)
+            t = self._t(leaf)
             if t.__class__ is not Dim or (first is not None and t is not first):
                 break
             first = t
@@ -2074,6 +2114,8 @@ class _Inference:
 
     def _local_dims(self) -> dict:
         """{(name, line, col): Dim or None} of every let."""
+        if self._local_dims_found is not None:
+            return self._local_dims_found  # made by _report's walk over the lets
         out = {}
         lets = self.lets
         subst = self._subst
