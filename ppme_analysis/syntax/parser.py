@@ -539,6 +539,20 @@ def _superscript_value(s: str) -> int:
     return -v if neg else v
 
 
+def _superscript_power(base, value: str, line: int, col: int, end: int):
+    """``base`` raised to the superscript ``value`` (``x²``, ``x⁻¹``) that spans columns
+    ``col``..``end`` of ``line``: what the grammar's superscript rule builds."""
+    v = _superscript_value(value)
+    sp = _mkspan(line, col, line, end)
+    if v < 0:
+        num = ir.Num(-v, span=ir.Span(line, col + 1, line, end))
+        exponent = ir.Unary("-", num, span=sp)
+    else:
+        exponent = _Num(v, None, sp)
+    bs = base.span
+    return _BinOp("^", base, exponent, _mkspan(bs.line, bs.col, line, end))
+
+
 class _Tree:
     """What lark's Tree is here: the node of a helper rule (``__block_plus_8``), whose
     children the parent rule's child filter splices in."""
@@ -1330,16 +1344,7 @@ def _expression_fast_path(rows, keywords: dict, punct: dict, analysis: dict | No
                     prec = 7
                     after = 2
                 elif typ == SUP:
-                    base = operands[-1]
-                    v = _superscript_value(value)
-                    sp = mkspan(line, col, line, end)
-                    if v < 0:
-                        num = ir.Num(-v, span=ir.Span(line, col + 1, line, end))
-                        exponent = ir.Unary("-", num, span=sp)
-                    else:
-                        exponent = _Num(v, None, sp)
-                    bs = base.span
-                    operands[-1] = _BinOp("^", base, exponent, mkspan(bs.line, bs.col, line, end))
+                    operands[-1] = _superscript_power(operands[-1], value, line, col, end)
                     depth = depths[-1] + 1
                     if depth > MAX_DEPTH:
                         raise _Bail(col)
@@ -1750,18 +1755,7 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
                         elif typ in juxtaposed:
                             prec = 7
                         elif typ == SUP:
-                            base = operands[-1]
-                            v = _superscript_value(value)
-                            col = s - ls
-                            end = e - ls
-                            sp = mkspan(line, col, line, end)
-                            if v < 0:
-                                num = ir.Num(-v, span=ir.Span(line, col + 1, line, end))
-                                exponent = ir.Unary("-", num, span=sp)
-                            else:
-                                exponent = _Num(v, None, sp)
-                            bs = base.span
-                            operands[-1] = _BinOp("^", base, exponent, mkspan(bs.line, bs.col, line, end))
+                            operands[-1] = _superscript_power(operands[-1], value, line, s - ls, e - ls)
                             attr_ok = False
                             continue
                         else:
