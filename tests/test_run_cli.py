@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import subprocess
 import sys
 from pathlib import Path
@@ -47,6 +49,15 @@ def test_run_writes_vtk_csv_and_png(small_gs, tmp_path, capsys):
     assert (out / "gray_scott.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     err = capsys.readouterr().err
     assert "1024 particles" in err and "steps/s" in err
+    # step 1 (numba compiling or loading the kernels) is timed apart from the rate
+    m = re.search(r"20 steps in ([\d.]+) s \(step 1, which compiles or loads the kernels: "
+                  r"([\d.]+) s; steps 2-20: ([\d.]+) steps/s, ([\d.e+]+) particle-steps/s\)", err)
+    assert m, err
+    total, first, per_s, rate = map(float, m.groups())
+    assert first <= total
+    assert rate == pytest.approx(1024 * per_s, rel=0.01)
+    if total - first > 0.2:  # the later steps' rate is theirs alone (printed to 4 digits)
+        assert per_s == pytest.approx(19 / (total - first), rel=0.1)
 
 
 def test_param_override_is_unit_checked(small_gs, tmp_path, capsys):

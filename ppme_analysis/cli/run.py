@@ -170,24 +170,37 @@ def main(argv=None, prog: str = "ppme run") -> int:
     if comm is not None:
         n_particles = comm.allreduce(n_particles)  # every rank's own particles
     say(f"{name}: {n_particles} particles, {steps} steps of dt = {sim.dt:g} "
-        f"(set up and compiled in {setup:.1f} s)", file=sys.stderr)
+        f"(set up in {setup:.1f} s)", file=sys.stderr)
+    # numba compiles a kernel at its first call (or loads it from its cache), so step 1
+    # carries the compilation: it is timed apart, and the rate is that of the later steps
+    first_done: list[float] = []
+
+    def note_first_step(s) -> None:
+        if not first_done:
+            first_done.append(time.perf_counter())
+
     t1 = time.perf_counter()
     try:
         if a.no_progress or rank != 0 or not sys.stderr.isatty() and os.environ.get("CI"):
-            sim.run(steps)
+            sim.run(steps, progress=note_first_step)
         else:
-            _run_with_progress(sim, steps)
+            _run_with_progress(sim, steps, note_first_step)
     except NonFiniteError as e:
         say(f"ppme run: {a.file}: {e}", file=sys.stderr)
         return 1
-    wall = time.perf_counter() - t1
-    rate = n_particles * steps / wall if wall > 0 else math.inf
+    t2 = time.perf_counter()
+    wall = t2 - t1
+    first = (first_done[0] - t1) if first_done else 0.0
+    timed_steps, timed_wall = (steps - 1, t2 - first_done[0]) if steps > 1 and first_done else (steps, wall)
+    rate = n_particles * timed_steps / timed_wall if timed_wall > 0 else math.inf
     removed = {k: ps.removed if comm is None else comm.allreduce(ps.removed)
                for k, ps in sim.scene.sets.items()}
     removed = {k: v for k, v in removed.items() if v}
-    say(f"{steps} steps in {wall:.2f} s: {steps / max(wall, 1e-9):.1f} steps/s, "
-        f"{rate:.3g} particle-steps/s" + (f"; removed at open sides: {removed}" if removed else ""),
-        file=sys.stderr)
+    later = (f" (step 1, which compiles or loads the kernels: {first:.2f} s; steps 2-{steps}:"
+             if timed_steps < steps else ":")
+    say(f"{steps} steps in {wall:.2f} s{later} {timed_steps / max(timed_wall, 1e-9):.1f} steps/s, "
+        f"{rate:.3g} particle-steps/s" + (")" if timed_steps < steps else "")
+        + (f"; removed at open sides: {removed}" if removed else ""), file=sys.stderr)
     if not a.no_png:
         png = sim.snapshot(out / f"{name}.png")  # collective under MPI (gathers to rank 0)
         if png is not None:
@@ -195,7 +208,7 @@ def main(argv=None, prog: str = "ppme run") -> int:
     return 0
 
 
-def _run_with_progress(sim, steps: int) -> None:
+def _run_with_progress(sim, steps: int, after_step=None) -> None:
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                TimeRemainingColumn)
 
@@ -207,6 +220,8 @@ def _run_with_progress(sim, steps: int) -> None:
         last = [t0]
 
         def tick(s):
+            if after_step is not None:
+                after_step(s)
             now = time.perf_counter()
             if now - last[0] > 0.2 or s.step >= steps:
                 done = bar.tasks[0].completed + 1
