@@ -3,6 +3,7 @@
     python bench/scaling.py                      # the issue's sizes
     python bench/scaling.py --scene lj --steps 100
     python bench/scaling.py --quick              # small sizes, a smoke test
+    python bench/scaling.py --scene dem --ceiling  # also the machine's own co-run ceiling
 
 For each scene: particle-steps per second on 1 and on 2 ranks (wall time of the stepping,
 the slowest rank; setup and numba compilation excluded: the timed steps follow
@@ -88,6 +89,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", choices=sorted(SCENES), action="append")
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--ceiling", action="store_true",
+                    help="also time two independent 1-rank runs at once (no MPI between them): "
+                         "the efficiency this machine allows two busy cores")
     a = ap.parse_args(argv)
     if mpiexec() is None:
         print("bench/scaling.py needs mpiexec: pip install 'ppme[mpi]'", file=sys.stderr)
@@ -95,6 +99,7 @@ def main(argv=None) -> int:
     names = a.scene or list(SCENES)
     rows = []
     splits = []
+    ceilings = []
     with tempfile.TemporaryDirectory(prefix="ppme-scaling-") as tmp:
         for name in names:
             scene, size, steps, qsize, qsteps, params = SCENES[name]
@@ -127,6 +132,8 @@ def main(argv=None) -> int:
                          max(r["n_local"] for r in ranks) / (n / 2),
                          sum(r["migrated"] for r in ranks), load_before, load()))
             splits.append((name, one["ranks"][0], ranks))
+            if a.ceiling:
+                ceilings.append((name, co_run_ceiling(scene, steps, size, params, tmp)))
     print(f"{'scene':6} {'particles':>9} {'steps':>5} {'1 rank p-s/s':>13} {'2 ranks p-s/s':>14} "
           f"{'effic.':>7} {'cpu 1r':>7} {'cpu 2r (per rank)':>18} {'ghost B/step':>13} "
           f"{'full B/step':>12} {'saving':>7} {'imbal.':>6} {'migr.':>6}  load before/after")
@@ -138,7 +145,34 @@ def main(argv=None) -> int:
     print(f"\n{os.cpu_count()} cores; load average now {load()} (1, 5, 15 min). "
           "Efficiency = 2-rank rate / (2 x 1-rank rate), wall time of the stepping.")
     print_split(splits)
+    for name, (alone, pair) in ceilings:
+        print(f"{name:6} machine ceiling: two independent 1-rank runs at once took "
+              f"{' / '.join(f'{w:.3f}' for w in pair)} s against {alone:.3f} s for one alone "
+              f"(mean of one before and one after): {alone / max(pair):.0%} of one alone")
     return 0
+
+
+def co_run_ceiling(scene, steps, size, params, tmp) -> tuple[float, list[float]]:
+    """Wall time of one 1-rank run alone (the mean of one before and one after) and of each
+    of two 1-rank runs started together. Their ratio bounds what 2 ranks can reach here:
+    on a VM whose cores slow down when both are busy, no decomposition does better."""
+    import threading
+
+    before = run(scene, 1, steps, size, params, tmp)["wall"]
+    pair: dict[int, float] = {}
+
+    def one_of_two(k: int) -> None:
+        d = Path(tmp) / f"corun{k}"
+        d.mkdir(exist_ok=True)
+        pair[k] = run(scene, 1, steps, size, params, d)["wall"]
+
+    threads = [threading.Thread(target=one_of_two, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    after = run(scene, 1, steps, size, params, tmp)["wall"]
+    return (before + after) / 2, [pair[0], pair[1]]
 
 
 # what each kind of communication time is (MPIExchange.times, ppme_runtime/mpi.py)
