@@ -66,6 +66,7 @@ def test_examples_round_trip(path, unicode):
         ("-x^2", "-x^2", "-x²"),
         ("(-x)^2", "(-x)^2", "(-x)²"),
         ("x^-1", "x^-1", "x⁻¹"),
+        ("x^-0", "x^-0", "x^-0"),  # not x⁻⁰: that reads back as x^0
         ("x^y^z", "x^y^z", "x^y^z"),
         ("(x^y)^z", "(x^y)^z", "(x^y)^z"),
         ("2 R", "2 * R", "2 * R"),

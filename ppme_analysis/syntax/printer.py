@@ -100,13 +100,16 @@ def _prec(e: ir.Expr, unicode: bool) -> int:
 
 
 def _is_superscript_exp(e: ir.BinOp) -> str | None:
-    """The superscript for ``x^n`` with a literal integer n (or -n), else None."""
+    """The superscript for ``x^n`` with a literal integer n (or -n, n > 0), else None.
+    ``x^-0`` keeps its caret: ``x⁻⁰`` reads back as ``x^0`` (the superscript is one
+    integer, and -0 is 0), which is not the same tree."""
     r = e.right
     if type(r) is ir.Num and r.unit is None and isinstance(r.value, int) and not isinstance(r.value, bool):
         return str(r.value).translate(_SUP)
     if (
         type(r) is ir.Unary and r.op == "-" and type(r.operand) is ir.Num and r.operand.unit is None
         and isinstance(r.operand.value, int) and not isinstance(r.operand.value, bool)
+        and r.operand.value > 0
     ):
         return "⁻" + str(r.operand.value).translate(_SUP)
     return None
