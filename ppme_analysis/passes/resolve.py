@@ -900,21 +900,24 @@ class Resolver:
                 # stmt() of the usual let, inline
                 if s.value is not None:
                     self._expr(s.value, w, 0, inner)
-                sym = S.Symbol(s.name, _LOCAL, s, None, find_name(s.span, "let", s.name))
-                block_symbols = scope.symbols
-                first = block_symbols.get(s.name)
-                if first is not None:
-                    self.report(DuplicateDefinition, sym.span, what=first.kind_word, id=s.name,
-                                owner=" in this block",
-                                first=f"first defined at line {first.span.line or '?'}")
-                    s.ann["symbol"] = first
-                    continue
-                block_symbols[s.name] = sym  # what table.add does for a new name
-                self.table.symbols.append(sym)
-                s.ann["symbol"] = sym
+                self._declare_local(s, S.Symbol(s.name, _LOCAL, s, None, find_name(s.span, "let", s.name)),
+                                    scope.symbols)
             else:
                 self.stmt(s, w)
         return scope
+
+    def _declare_local(self, s: ir.Let, sym: S.Symbol, block_symbols: dict) -> None:
+        """``let``'s symbol into its block (what table.add does for a new name), or N002
+        when the block already defines the name (the let then refers to the first one)."""
+        first = block_symbols.get(s.name)
+        if first is not None:
+            self.report(DuplicateDefinition, sym.span, what=first.kind_word, id=s.name, owner=" in this block",
+                        first=f"first defined at line {first.span.line or '?'}")
+            s.ann["symbol"] = first
+            return
+        block_symbols[s.name] = sym
+        self.table.symbols.append(sym)
+        s.ann["symbol"] = sym
 
     def stmt(self, s: ir.Stmt, w: Where) -> None:
         if isinstance(s, ir.Let):
@@ -922,16 +925,7 @@ class Resolver:
             sym = S.Symbol(s.name, S.LOCAL, node=s, span=self.src.find_after_keyword(s.span, "let", s.name))
             if s.type is not None and s.type.kind is not None:
                 sym.type = T.from_spec(s.type, self.table.dim)
-            block_symbols = w.scope.symbols
-            first = block_symbols.get(s.name)
-            if first is not None:
-                self.report(DuplicateDefinition, sym.span, what=first.kind_word, id=s.name, owner=" in this block",
-                            first=f"first defined at line {first.span.line or '?'}")
-                s.ann["symbol"] = first
-                return
-            block_symbols[s.name] = sym  # what table.add does for a new name
-            self.table.symbols.append(sym)
-            s.ann["symbol"] = sym
+            self._declare_local(s, sym, w.scope.symbols)
         elif isinstance(s, ir.Assign):
             self.expr(s.value, w)
             self.assign_target(s, w)

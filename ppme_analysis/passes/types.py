@@ -384,28 +384,24 @@ class Typer:
     # ------------------------------------------------------------------ statements
     def stmts(self, body) -> None:
         for s in body:
-            if s.__class__ is _Let:  # stmt() of a let, inline (most statements)
-                t = self._expr(s.value, 0) if s.value is not None else None
-                sym = s.ann.get("symbol")
-                if sym is None or sym.node is not s:
-                    continue
-                if sym.type is not None:  # declared: let x: vector = ...
-                    self.store(sym.type, s.value, t, f"local '{s.name}'")
-                elif t is not None and t.is_value:
-                    sym.type = t
+            if s.__class__ is _Let:  # stmt() of a let, without its dispatch (most statements)
+                self._let(s, self._expr(s.value, 0) if s.value is not None else None)
             else:
                 self.stmt(s)
 
+    def _let(self, s: ir.Let, t) -> None:
+        """The local's type: checked against its declaration, or taken from its value ``t``."""
+        sym = s.ann.get("symbol")
+        if sym is None or sym.node is not s:
+            return
+        if sym.type is not None:  # declared: let x: vector = ...
+            self.store(sym.type, s.value, t, f"local '{s.name}'")
+        elif t is not None and t.is_value:
+            sym.type = t
+
     def stmt(self, s: ir.Stmt) -> None:
         if isinstance(s, ir.Let):
-            t = self.expr(s.value)
-            sym = s.ann.get("symbol")
-            if sym is None or sym.node is not s:
-                return
-            if sym.type is not None:  # declared: let x: vector = ...
-                self.store(sym.type, s.value, t, f"local '{s.name}'")
-            elif t is not None and t.is_value:
-                sym.type = t
+            self._let(s, self.expr(s.value))
         elif isinstance(s, ir.Assign):
             self.assign(s)
         elif isinstance(s, ir.If):
