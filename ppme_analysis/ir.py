@@ -50,7 +50,7 @@ def new_span(line: int, col: int, end_line: int, end_col: int) -> Span:
     each field through ``object.__setattr__`` and costs more than the rest of building a
     node. A plain slotted object of the same layout is filled and then becomes a Span
     (CPython allows the class change between identical slot layouts)."""
-    sp = object.__new__(_SpanDraft)
+    sp = _SpanDraft()  # (a call of the class beats object.__new__(_SpanDraft): no attribute look-up)
     sp.line = line
     sp.col = col
     sp.end_line = end_line

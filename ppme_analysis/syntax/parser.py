@@ -22,12 +22,14 @@ ours, for speed and for messages:
   one pass over its tokens, and given to the driver as one token carrying the statement;
   the parse table gets a state for it that accepts what the LALR parser's state after
   the line accepts, and a run of lets in one block is added to the block's list directly
-  (``_let_lane``). A line with anything else (a type, a unit, ∇ ∂ √, a reduction, a
-  bracket left open at the end of the line, any error) goes the usual way.
+  (``_let_lane``; the lexer does that itself for the lets after the first, with no token
+  and no trip through the driver). A line with anything else (a type, a unit, ∇ ∂ √, a
+  reduction, a bracket left open at the end of the line, any error) goes the usual way.
 
 The hot path (a token, a reduction, a node each cost a few microseconds, and a long
 program has 100,000s of them) avoids generic machinery: spans and the expression nodes
-are made by ``_mkspan`` and ``_node_factory`` rather than the dataclass constructors,
+are made by ``_mkspan`` and ``_node_factory`` rather than the dataclass constructors
+(the statement fast path's nodes with their one-line span in one call),
 lark's child filters are specialised by shape (``_compiled_filter``), one-child
 reductions replace the top of the stacks in place, and the lexer scans with one
 ``re`` scanner. ``tests/test_parser_speed_equivalence.py`` checks each against the
@@ -94,11 +96,18 @@ _REDUCTIONS = ("sum", "mean", "min", "max")
 _mkspan = ir.new_span
 
 
-def _node_factory(cls):
+# a slotted object of ``ir.Span``'s layout: filled, then made a Span (as ``ir.new_span``
+# does), inside the node makers below
+_SpanDraft = ir._SpanDraft
+
+
+def _node_factory(cls, on_line: bool = False):
     """A faster ``cls(*content, span=span)`` for the node classes made once per operand
     or operator: the dataclass ``__init__`` with its keyword-only span and ``ann``
-    factory costs twice setting the attributes in the same order. Checked against the
-    constructor (same attributes, same order); the constructor itself otherwise."""
+    factory costs twice setting the attributes in the same order. With ``on_line``,
+    ``make(*content, line, col, end_col)`` makes the node's one-line span too (one call
+    instead of two: the fast paths make 80,000 nodes on a long program). Checked against
+    the constructor (same attributes, same order, same span); the constructor otherwise."""
     from dataclasses import fields
 
     names = [f.name for f in fields(cls)]
@@ -107,19 +116,30 @@ def _node_factory(cls):
     def fallback(*args, span):  # pragma: no cover - a node class of another shape
         return cls(*args, span=span)
 
+    def fallback_on_line(*args):  # pragma: no cover
+        *args, line, col, end_col = args
+        return cls(*args, span=ir.Span(line, col, line, end_col))
+
     if names[:2] != ["span", "ann"] or hasattr(cls, "__post_init__") or not all(n.isidentifier() for n in content):
-        return fallback  # pragma: no cover
+        return fallback_on_line if on_line else fallback  # pragma: no cover
     params = "".join(f"{n}, " for n in content)
     body = "".join(f"    n.{n} = {n}\n" for n in content)
-    source = f"def make({params}span):\n    n = new(cls)\n    n.span = span\n    n.ann = {{}}\n{body}    return n\n"
-    namespace = {"new": object.__new__, "cls": cls}
+    if on_line:
+        # (a _SpanDraft may take Span as its class: the same slots)
+        source = (f"def make({params}line, col, end_col):\n    span = draft()\n    span.line = line\n"
+                  "    span.col = col\n    span.end_line = line\n    span.end_col = end_col\n    span.__class__ = Span\n")
+    else:
+        source = f"def make({params}span):\n"
+    source += f"    n = new(cls)\n    n.span = span\n    n.ann = {{}}\n{body}    return n\n"
+    namespace = {"new": object.__new__, "cls": cls, "draft": _SpanDraft, "Span": ir.Span}
     exec(source, namespace)  # noqa: S102 - built from the class's field names
     make = namespace["make"]
     probe_args = [object() for _ in content]
-    sp = ir.Span(1, 2, 3, 4)
-    fast, real = make(*probe_args, sp), cls(*probe_args, span=sp)
-    if type(fast) is not cls or list(vars(fast).items()) != list(vars(real).items()):
-        return fallback  # pragma: no cover
+    sp = ir.Span(1, 2, 1, 4)
+    fast = make(*probe_args, 1, 2, 4) if on_line else make(*probe_args, sp)
+    real = cls(*probe_args, span=sp)
+    if type(fast) is not cls or list(vars(fast).items()) != list(vars(real).items()) or type(fast.span) is not ir.Span:
+        return fallback_on_line if on_line else fallback  # pragma: no cover
     return make
 
 
@@ -130,6 +150,15 @@ _BinOp = _node_factory(ir.BinOp)
 _Unary = _node_factory(ir.Unary)
 _Call = _node_factory(ir.Call)
 _Let = _node_factory(ir.Let)
+# (the same, for nodes on one line, with their span: the statement fast path's)
+_Name_at = _node_factory(ir.Name, on_line=True)
+_Num_at = _node_factory(ir.Num, on_line=True)
+_Attr_at = _node_factory(ir.Attr, on_line=True)
+_BinOp_at = _node_factory(ir.BinOp, on_line=True)
+_Unary_at = _node_factory(ir.Unary, on_line=True)
+_IfExp_at = _node_factory(ir.IfExp, on_line=True)
+_Let_at = _node_factory(ir.Let, on_line=True)
+_Call_at = _node_factory(ir.Call, on_line=True)
 
 
 class _Abort(Exception):
@@ -172,14 +201,13 @@ _SUPERSCRIPTS = "⁰¹²³⁴⁵⁶⁷⁸⁹"
 # the lookahead hands a word that goes on with other letters to the general branch.
 _TOKEN_KINDS = (None, "WORD", "NUMBER", "PUNCT", "NL", "STRING", "SUPERSCRIPT")
 _WORD, _NUMBER, _PUNCT, _NL, _STRING, _SUPERSCRIPT = range(1, 7)
-_TOKEN_ALTERNATIVES = "|".join([
-    rf"([A-Za-z_][A-Za-z0-9_]*+(?![^\W{_SUPERSCRIPTS}])|(?:[^\W\d{_SUPERSCRIPTS}]|_)[^\W{_SUPERSCRIPTS}]*)",
-    r"((?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)",
-    r"(\*\*|\+=|-=|\*=|/=|<=|>=|==|!=|->|∇²|∇·|[-+*/^<>=()\[\],:.·×≤≥≠∇∂√])",
-    r"((?:(?:#[^\n]*)?\r?\n[\t ]*)+)",
-    r'("(?:[^"\\\n]|\\.)*")',
-    rf"(⁻?[{_SUPERSCRIPTS}]+)",
-])
+_WORD_RE = rf"[A-Za-z_][A-Za-z0-9_]*+(?![^\W{_SUPERSCRIPTS}])|(?:[^\W\d{_SUPERSCRIPTS}]|_)[^\W{_SUPERSCRIPTS}]*"
+_NUMBER_RE = r"(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
+_PUNCT_RE = r"\*\*|\+=|-=|\*=|/=|<=|>=|==|!=|->|∇²|∇·|[-+*/^<>=()\[\],:.·×≤≥≠∇∂√]"
+_NL_RE = r"(?:(?:#[^\n]*)?\r?\n[\t ]*)+"
+_STRING_RE = r'"(?:[^"\\\n]|\\.)*"'
+_SUPERSCRIPT_RE = rf"⁻?[{_SUPERSCRIPTS}]+"
+_TOKEN_ALTERNATIVES = "|".join(f"({x})" for x in (_WORD_RE, _NUMBER_RE, _PUNCT_RE, _NL_RE, _STRING_RE, _SUPERSCRIPT_RE))
 # One token with the blanks (WS) before it in one match: a third of all matches were
 # blanks alone. The token is group ``m.lastindex`` (one of _WORD ... _SUPERSCRIPT).
 _TOKEN = re.compile(r"[ \t\f]*+(?:" + _TOKEN_ALTERNATIVES + ")")
@@ -217,6 +245,7 @@ class PpmeLexer:
         self.assign_read = None
         self.assign_state = None
         self.let_next = None
+        self.append_let = None  # _Driver.append_let: a let added to its block without the driver
         # a list to record every token read, as (type, value, line, column) (for tests)
         self.trace: list | None = None
 
@@ -277,6 +306,8 @@ class PpmeLexer:
         assign_read = self.assign_read if trace is None else None
         assign_state = self.assign_state
         let_next = self.let_next
+        append_let = self.append_let
+        values = parser_state.value_stack
         held = None  # a newline the statement fast path has matched already
         held_nl = False  # ... and that its token includes
         while pos < end:
@@ -358,51 +389,51 @@ class PpmeLexer:
             if typ == "LET" and let_read is not None and line_tokens == 1 and not opened:
                 # a let statement: the rest of the line may be read whole, and the
                 # statement given to the parser as one token carrying its Let node
-                got = let_read(match, text, line, line_start)
-                if got is None:
-                    match = _TOKEN.scanner(text, nxt, end).match  # (back to just after `let`)
-                else:
+                got = let_read(text, nxt, line, line_start)
+                if got is not None:
+                    lane = None  # the block's list of statements, while the lets go straight in
+                    indent = text[line_start:pos]  # (this line's: the block's indentation)
                     while True:
                         name, node, held = got
-                        held_nl = True
-                        match = _TOKEN.scanner(text, held.end(), end).match  # (after the newline)
-                        sp = node.span
-                        tok = new_tok(Tok)
-                        tok.type = "let!"
-                        tok.value = _Let(name, None, node, _mkspan(line, col, sp.end_line, sp.end_col))
-                        tok.line = line
-                        tok.column = col
-                        tok.start_pos = pos  # (as the `let`; where its last token ends:)
-                        tok.end_line = sp.end_line
-                        tok.end_column = sp.end_col
-                        tok.end_pos = line_start + sp.end_col - 1
-                        self.last_real = tok
-                        pos = tok.end_pos
-                        yield tok
+                        end_col = node.span.end_col
+                        let = _Let_at(name, None, node, line, col, end_col)
+                        if lane is not None:
+                            # (the parser's stacks are as append_let left them)
+                            lane.append(values[-1])
+                            values[-1] = let
+                        elif append_let is None or (lane := append_let(stack, values, let)) is None:
+                            tok = _let_token(let, line, col, pos, line_start + end_col - 1)
+                            self.last_real = tok
+                            yield tok
                         # another `let` on the next line, at the same indentation (no
                         # INDENT or DEDENT between): its newline is taken here, then the
                         # statement is read as this one was
                         s_nl, e_nl = held.span(_NL)
                         if let_next is None or let_next(text, e_nl) is None:
                             break
-                        value = text[s_nl:e_nl]
-                        k = value.rfind("\n")
-                        indent_str = value[k + 1 :]
-                        if indent_str.count(" ") + indent_str.count("\t") * 8 != levels[-1]:
+                        k = text.rfind("\n", s_nl, e_nl)  # (the indentation: blanks after it)
+                        if text[k + 1 : e_nl] != indent:  # (the same text is the same width)
+                            if e_nl - k - 1 + 7 * text.count("\t", k, e_nl) != levels[-1]:
+                                break
+                        next_line = line + (1 if k == s_nl else text.count("\n", s_nl, e_nl))
+                        got = let_read(text, e_nl + 3, next_line, k + 1)
+                        if got is None:
+                            held = None  # (the usual way, from that `let`)
                             break
-                        line += value.count("\n")
-                        line_start = s_nl + k + 1
-                        held = None
-                        held_nl = False
-                        line_tokens = 1
+                        line = next_line
+                        line_start = k + 1
                         pos = e_nl
-                        col = e_nl - line_start + 1
-                        match()  # the `let`
-                        got = let_read(match, text, line, line_start)
-                        if got is None:  # the usual way, from the `let`
-                            line_tokens = 0
-                            match = _TOKEN.scanner(text, pos, end).match
-                            break
+                        col = e_nl - k
+                    if lane is not None:  # (the last let went straight in: no token was made for it)
+                        self.last_real = _let_token(let, line, col, pos, line_start + end_col - 1)
+                    pos = line_start + end_col - 1
+                    if held is None:
+                        line, line_start, pos, col = next_line, k + 1, e_nl, e_nl - k
+                        line_tokens = 0
+                        match = _TOKEN.scanner(text, pos, end).match
+                    else:
+                        held_nl = True  # (the newline is the let's: not given to the parser)
+                        match = _TOKEN.scanner(text, held.end(), end).match  # (after the newline)
                     continue
             entry = fast_entries.get(stack[-1])
             if entry is not None and typ in entry[1] and pos >= give_up_at:
@@ -493,6 +524,20 @@ class PpmeLexer:
         while len(levels) > 1:
             levels.pop()
             yield Tok("_DEDENT", "", None, None, None, None, None, None)
+
+
+def _let_token(let: ir.Let, line: int, col: int, start_pos: int, end_pos: int) -> Tok:
+    """The ``let!`` token of a let statement read whole (starting where its ``let`` starts,
+    ending where its last token ends), without the call of Tok.__init__."""
+    tok = object.__new__(Tok)
+    tok.type = "let!"
+    tok.value = let
+    tok.line = tok.end_line = line
+    tok.column = col
+    tok.end_column = let.span.end_col
+    tok.start_pos = start_pos
+    tok.end_pos = end_pos
+    return tok
 
 
 def _borrow(tok: Tok):
@@ -1598,21 +1643,13 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
     word_types, func_ok, number_ok = analysis["word_types"], analysis["func_ok"], analysis["number_ok"]
     LPAR, RPAR, COMMA, ATTR = punct["("], punct[")"], punct[","], punct["."]
     MINUS, PLUS, NOT, IF, ELSE = punct["-"], punct["+"], keywords["not"], keywords["if"], keywords["else"]
-    NAME, FUNC, NUMBER, SUP, NL = "NAME", "FUNC", "NUMBER", "SUPERSCRIPT", "_NL"
+    NAME, FUNC, NUMBER, SUP = "NAME", "FUNC", "NUMBER", "SUPERSCRIPT"
     infix_types = {punct[v] for v in _INFIX_PREC if v in punct} | {keywords["or"], keywords["and"]}
     prefix_types = {MINUS, PLUS, NOT}
-    # what may follow an operand as an operand (juxtaposition); the rest of the primary
-    # starts (∇² ∇· ∇ √) are left to the other readers
-    juxtaposed = {NAME, FUNC, NUMBER, LPAR} | {punct[v] for v in ("∇²", "∇·", "∇", "√")}
     normal = {op: _UNICODE_CMP.get(op, _POW.get(op, op)) for op in _INFIX_PREC}
-    # the infix operators by token type: precedence, and the operator in the IR
-    infix_prec = {punct.get(v, keywords.get(v)): p for v, p in _INFIX_PREC.items()}
-    infix_op = {punct.get(v, keywords.get(v)): normal[v] for v in _INFIX_PREC}
-    if set(infix_prec) != infix_types:  # pragma: no cover
+    if {punct.get(v, keywords.get(v)) for v in _INFIX_PREC} != infix_types:  # pragma: no cover
         return none
-    # an infix operator's entry on the operator stack, made once
-    infix_entry = {t: (p, False, infix_op[t], 0) for t, p in infix_prec.items()}
-    JUXTAPOSED = (7, False, "*", 0)
+    JUXTAPOSED = (7, False, "*", 8, 7)  # (as an entry of infix_of)
     # every token the reader takes is one the analysis typed words after
     taken = {NAME, FUNC, NUMBER, LPAR, RPAR, COMMA, ATTR, SUP, IF, ELSE} | prefix_types | infix_types
     if not taken <= set(word_types) or not taken <= set(func_ok):  # pragma: no cover
@@ -1659,33 +1696,68 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
     mkspan = _mkspan
     limit = _LET_MAX_CHARS
     no_words: dict = {}
-    # the token regex with the blanks before a token as a group of their own (group k + 1
-    # is _TOKEN's group k), for findall
-    find_tokens = re.compile(r"([ \t\f]*+)(?:" + _TOKEN_ALTERNATIVES + ")").findall
+    # the token regex for findall: _TOKEN's alternatives in _TOKEN's order (so the same
+    # matches; a newline, the one alternative left out, cannot occur in the range read),
+    # grouped as (blanks, word, a "(" right after the word, any other token): a call's
+    # name and its "(" are one match
+    find_tokens = re.compile(rf"([ \t\f]*+)(?:({_WORD_RE})(\()?|({_NUMBER_RE}|{_PUNCT_RE}|{_STRING_RE}|{_SUPERSCRIPT_RE}))").findall
     match_token = _TOKEN.match
-    END_OF_LINE = ("", "", "", "", "\n", "", "")
-    if (_WORD, _NUMBER, _PUNCT, _NL, _STRING, _SUPERSCRIPT) != (1, 2, 3, 4, 5, 6):  # pragma: no cover
-        return none
+    END_OF_LINE = ("", "", "", "")
+    # The typing tables, keyed by the token read last as ``expression`` knows it: a
+    # symbol by its text (no look-up of its terminal per token), the rest by terminal
+    symbol_of = {t: v for v, t in punct.items()}
+    word_types = {symbol_of.get(k, k): v for k, v in word_types.items()}
+    func_ok = {symbol_of.get(k, k): v for k, v in func_ok.items()}
+    number_ok = {symbol_of.get(k, k): v for k, v in number_ok.items()}
+    # the infix operators by their text (keywords by terminal), as entries of the
+    # operator stack: (precedence, False, the operator in the IR, the lowest precedence
+    # of an operand after it, the lowest precedence of the operators it ends: ^ is
+    # right-associative, the others left)
+    infix_of = {}
+    for v, p in _INFIX_PREC.items():
+        infix_of[v if v in punct else keywords[v]] = (p, False, normal[v], 8 if p == 9 else p + 1, 10 if p == 9 else p)
+
+    def lowest_after(ops) -> int:
+        # the lowest precedence an operand (or a prefix operator) may have after the top
+        # of the operator stack (1 at the start of a sequence)
+        if not ops:
+            return 1
+        top = ops[-1]
+        return top[0] if top[1] else top[3]
+
+    small_powers = {c: v for c, v in _SUPERSCRIPT_DIGITS.items()}  # x², x³: one superscript digit
+    special_calls = {"dot", "cross", "lap", "grad", "div", "diff"}  # (other nodes, or errors: _call_node)
+
+    def call(name, args, line, col, end):
+        if name in special_calls:
+            return _call_node(name, args, mkspan(line, col, line, end))
+        return Call(name, args, line, col, end)
+    AND, OR = keywords["and"], keywords["or"]
+    # keywords a word after "." may be (typed NAME there: `p.x`)
+    attr_keywords = {w for w, both in word_types.get(".", {}).items() if both is not None and both[0] == NAME}
+    superscript_first = "⁻" + _SUPERSCRIPTS
+    digits = "0123456789"
     PAREN, CALL, COND, ORELSE = range(4)
-    WANT, AFTER, ATTR_NAME, CALL_LPAR, CALL_OPEN = range(5)
     max_frames = MAX_PAREN_DEPTH - 10  # (brackets and conditionals: fewer brackets than that)
+    Name, Num, Attr, BinOp, Unary, Cond, Call = _Name_at, _Num_at, _Attr_at, _BinOp_at, _Unary_at, _IfExp_at, _Call_at
 
     def expression(text, line, ls, prev, start):
-        """The expression (and the newline after it) whose text starts at ``start``;
-        ``prev`` types its first token (first_typing). Returns (node, the newline's
-        token regex match) or None.
+        """The expression (and the newline after it) whose text starts at ``start`` on
+        ``line`` (``ls`` + 1 is the index of the line's first character); ``prev`` types
+        its first token (first_typing). Returns (node, the newline's token regex match)
+        or None.
 
         One pass over the tokens: each is typed as PpmeLexer would type it (the first in
         the state it is read in, the others from the token before, as
         _expression_fast_path does), then taken by precedence climbing as expr/seq/primary
         there do it, with a stack of the open brackets, calls and conditionals instead of
         recursion, and without a depth table: a short expression cannot reach
-        MAX_EXPR_DEPTH, a long one's depth is measured once it is built."""
+        MAX_EXPR_DEPTH, a long one's depth is measured once it is built. Anything it
+        does not take, or is not sure of, returns None: the LALR parser reads it."""
         operands: list = []  # of the current sequence
-        ops: list = []  # (precedence, prefix?, operator, column of a prefix operator)
-        frames: list = []  # (PAREN, operands, ops, min_prec, column) | (CALL, ..., column, name, args) | (COND, then) | (ORELSE, then, cond)
-        min_prec = 1
-        mode = WANT
+        ops: list = []  # entries of infix_of, JUXTAPOSED, or (precedence, True, operator, column) of a prefix one
+        frames: list = []  # (PAREN, operands, ops, column) | (CALL, operands, ops, column, name, args) | (COND, then) | (ORELSE, then, cond)
+        want = True  # an operand is expected (else an operator, .name, a superscript or the end)
         attr_ok = False  # the last operand is a primary (it may take .name)
         # The tokens up to the end of the line (before a comment), all at once: findall
         # skips what no token matches, so the positions (the sum of the lengths) are
@@ -1696,205 +1768,232 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
             eol = hash_at
         elif text[eol - 1] == "\r":
             eol -= 1
-        tokens = find_tokens(text, start, eol)
-        tokens.append(END_OF_LINE)
-        pos = start
+        tokens = iter(find_tokens(text, start, eol))
+        col = start - ls  # the column after the last token read (every token is on `line`)
         try:
-            for blanks, word, number, symbol, nl, string, superscript in tokens:
-                s = pos + len(blanks)
-                # (a word not directly after a token the tree can take ends
-                # _expression_fast_path's list; here the tree below gives up on that
-                # token first, so a plain name needs no look-up. The text ends with a
-                # newline: text[e] exists after a word)
-                if word:
-                    value = word
-                    pos = e = s + len(word)
-                    if value in keywords:
-                        both = word_types.get(prev, no_words).get(value)
-                        if both is None:
-                            return None
-                        typ = both[1] if text[e] == "(" else both[0]
-                    elif text[e] == "(":
-                        ok = func_ok.get(prev)
-                        if ok is None:
-                            return None
-                        typ = FUNC if ok else NAME
-                    else:
-                        typ = NAME
-                elif symbol:
-                    value = symbol
-                    pos = e = s + len(symbol)
-                    typ = punct[value]
-                elif number:
-                    if not number_ok.get(prev):
-                        return None
-                    value = number
-                    pos = e = s + len(number)
-                    typ = NUMBER
-                elif superscript:
-                    value = superscript
-                    pos = e = s + len(superscript)
-                    typ = SUP
-                elif nl:
-                    typ = NL  # (END_OF_LINE)
-                else:
-                    return None  # a string
-                prev = typ
-                if mode:
-                    if mode == AFTER:
-                        # after an operand: .name, an operator, a superscript, a juxtaposed
-                        # operand, or the end of the sequence
-                        if typ == ATTR:
+            for blanks, word, paren, other in tokens:
+                s = col + len(blanks)
+                if not want:
+                    # after an operand: an infix operator, .name, a superscript, a
+                    # juxtaposed operand (a primary), or the end of the sequence; the
+                    # operators it ends (down to precedence `least`) are reduced first
+                    if other:
+                        infix = infix_of.get(other)
+                        if infix is not None:
+                            least = infix[4]
+                        elif other == ")" or other == ",":
+                            least = 0
+                        elif other == ".":
                             if not attr_ok:
                                 return None
-                            mode = ATTR_NAME
+                            blanks, word, paren, other = next(tokens, END_OF_LINE)
+                            if not word or paren or (word in keywords and word not in attr_keywords):
+                                return None
+                            col = s + 1 + len(blanks) + len(word)
+                            node = operands[-1]
+                            operands[-1] = Attr(node, word, line, node.span.col, col)
+                            prev = NAME
                             continue
-                        infix = infix_entry.get(typ)
-                        if infix is not None:
-                            prec = infix[0]
-                        elif typ in juxtaposed:
-                            prec = 7
-                        elif typ == SUP:
-                            operands[-1] = _superscript_power(operands[-1], value, line, s - ls, e - ls)
+                        elif other[0] in superscript_first:
+                            e = s + len(other)
+                            base = operands[-1]
+                            power = small_powers.get(other)
+                            if power is None:
+                                operands[-1] = _superscript_power(base, other, line, s, e)
+                            else:  # (x², the common one, inline)
+                                operands[-1] = BinOp("^", base, Num(power, None, line, s, e), line, base.span.col, e)
+                            col = e
                             attr_ok = False
+                            prev = SUP
                             continue
+                        elif other == "(" or other[0] in digits or other[0] == ".":
+                            least = 7  # juxtaposition
                         else:
-                            prec = 0  # the end of the sequence
-                        while ops:
-                            entry = ops[-1]
-                            top = entry[0]
-                            if top > prec or (top == prec and prec != 9):
-                                if top == 5 and prec == 5:  # comparisons do not chain
+                            return None
+                        e = s + len(other)
+                    else:
+                        infix = None
+                        least = 7  # juxtaposition
+                        if word in keywords:
+                            both = word_types.get(prev, no_words).get(word)
+                            if both is None:
+                                return None
+                            typ = both[1] if paren else both[0]
+                            if typ == AND or typ == OR:
+                                infix = infix_of[typ]
+                                least = infix[4]
+                            elif typ == IF or typ == ELSE:
+                                least = 0
+                            elif typ != NAME and typ != FUNC:
+                                return None
+                        e = s + len(word)
+                    # (each operand reduced here ends where the last token ended: col)
+                    while ops:
+                        entry = ops[-1]
+                        if entry[0] < least:
+                            break
+                        if least == 5 and entry[0] == 5:  # comparisons do not chain
+                            return None
+                        ops.pop()
+                        if entry[1]:
+                            operands[-1] = Unary(entry[2], operands[-1], line, entry[3], col)
+                        else:
+                            right = operands.pop()
+                            left = operands[-1]
+                            operands[-1] = BinOp(entry[2], left, right, line, left.span.col, col)
+                    if infix is not None:
+                        ops.append(infix)
+                        col = e
+                        prev = other or typ
+                        want = True
+                        continue
+                    if least:
+                        # juxtaposition: this token starts the next operand, a primary
+                        ops.append(JUXTAPOSED)
+                    else:
+                        # the end of a sequence: what ends it says what it was
+                        ender = other or typ
+                        node = operands[0]
+                        if frames and frames[-1][0] == COND:
+                            if ender != ELSE:
+                                return None
+                            frames[-1] = (ORELSE, frames[-1][1], node)
+                        elif ender == IF:  # node is the `then` of a conditional
+                            frames.append((COND, node))
+                        else:
+                            while frames and frames[-1][0] == ORELSE:
+                                _kind, then, cond = frames.pop()
+                                node = Cond(cond, then, node, line, then.span.col, col)
+                            if not frames:
+                                return None
+                            frame = frames[-1]
+                            if frame[0] == PAREN:
+                                if ender != ")":
                                     return None
-                                ops.pop()
-                                if entry[1]:
-                                    arg = operands[-1]
-                                    sp = arg.span
-                                    operands[-1] = _Unary(entry[2], arg, mkspan(line, entry[3], sp.end_line, sp.end_col))
-                                else:
-                                    right = operands.pop()
-                                    left = operands[-1]
-                                    lsp, rsp = left.span, right.span
-                                    operands[-1] = _BinOp(entry[2], left, right, mkspan(lsp.line, lsp.col, rsp.end_line, rsp.end_col))
-                            else:
-                                break
-                        if prec:
-                            if infix is not None:
-                                ops.append(infix)
-                                min_prec = 8 if prec == 9 else prec + 1
-                                mode = WANT
+                                frames.pop()
+                                operands, ops = frame[1], frame[2]
+                                node.span = mkspan(line, frame[3], line, e)  # as _Lower.paren
+                                operands.append(node)
+                                col = e
+                                attr_ok = True
+                                prev = ender
                                 continue
-                            # juxtaposition: this token starts the next operand, a primary
-                            ops.append(JUXTAPOSED)
-                            min_prec = 8
-                        else:
-                            # the end of a sequence: what ends it says what it was
-                            node = operands[0]
-                            if frames and frames[-1][0] == COND:
-                                if typ != ELSE:
-                                    return None
-                                frames[-1] = (ORELSE, frames[-1][1], node)
-                            elif typ == IF:  # node is the `then` of a conditional
-                                frames.append((COND, node))
-                            else:
-                                while frames and frames[-1][0] == ORELSE:
-                                    _kind, then, cond = frames.pop()
-                                    tsp, osp = then.span, node.span
-                                    node = IfExp(cond, then, node, span=mkspan(tsp.line, tsp.col, osp.end_line, osp.end_col))
-                                if not frames:
-                                    if typ != NL:
-                                        return None
-                                    # no character was skipped: the newline token is next
-                                    m = match_token(text, pos)
-                                    if m is None or m.lastindex != _NL:
-                                        return None
-                                    if eol - start > limit and (eol - start > 4000 or not _depth_at_most(node, MAX_EXPR_DEPTH)):
-                                        return None  # (each token is a character at least, and makes 3 nodes at most)
-                                    return node, m
-                                frame = frames[-1]
-                                if frame[0] == PAREN:
-                                    if typ != RPAR:
-                                        return None
-                                    frames.pop()
-                                    operands, ops, min_prec = frame[1], frame[2], frame[3]
-                                    node.span = mkspan(line, frame[4], line, e - ls)  # as _Lower.paren
-                                    operands.append(node)
-                                    attr_ok = True
-                                    continue
-                                frame[6].append(node)  # a call's argument
-                                if typ == RPAR:
-                                    frames.pop()
-                                    operands, ops, min_prec = frame[1], frame[2], frame[3]
-                                    operands.append(_call_node(frame[5], tuple(frame[6]), mkspan(line, frame[4], line, e - ls)))
-                                    attr_ok = True
-                                    continue
-                                if typ != COMMA:
-                                    return None
-                            # a new sequence: a condition, an else part or an argument
-                            operands, ops, min_prec = [], [], 1
-                            mode = WANT
-                            continue
-                    elif mode == ATTR_NAME:
-                        if typ != NAME:
-                            return None
-                        node = operands[-1]
-                        sp = node.span
-                        operands[-1] = _Attr(node, value, mkspan(sp.line, sp.col, line, e - ls))
-                        mode = AFTER
-                        continue
-                    elif mode == CALL_LPAR:  # (FUNC is a name directly followed by "(")
-                        if typ != LPAR:
-                            return None
-                        mode = CALL_OPEN
-                        continue
-                    elif typ == RPAR:  # CALL_OPEN: f()
-                        frame = frames.pop()
-                        operands, ops, min_prec = frame[1], frame[2], frame[3]
-                        operands.append(_call_node(frame[5], (), mkspan(line, frame[4], line, e - ls)))
-                        attr_ok = True
-                        mode = AFTER
+                            frame[5].append(node)  # a call's argument
+                            if ender == ")":
+                                frames.pop()
+                                operands, ops = frame[1], frame[2]
+                                operands.append(call(frame[4], tuple(frame[5]), line, frame[3], e))
+                                col = e
+                                attr_ok = True
+                                prev = ender
+                                continue
+                            if ender != ",":
+                                return None
+                        # a new sequence: a condition, an else part or an argument
+                        operands, ops = [], []
+                        col = e
+                        prev = ender
+                        want = True
                         continue
                 # an operand: a prefix operator or a primary
-                if typ == NAME:
-                    operands.append(_Name(value, mkspan(line, s - ls, line, e - ls)))
-                elif typ in prefix_types:
-                    prec = 4 if value == "not" else 8
-                    if prec < min_prec:
-                        return None
-                    ops.append((prec, True, value, s - ls))
-                    min_prec = prec
-                    mode = WANT
-                    continue
-                elif typ == NUMBER:
-                    # _Lower._number (an int of too many digits: ValueError, below)
-                    if value.isdigit():
-                        number = int(value)
-                    else:
-                        number = float(value)
-                        if number == _INF:
+                if word:
+                    col = s + len(word)
+                    if word in keywords:
+                        both = word_types.get(prev, no_words).get(word)
+                        if both is None:
                             return None
-                    operands.append(_Num(number, None, mkspan(line, s - ls, line, e - ls)))
-                elif typ == LPAR:
-                    if len(frames) > max_frames:
+                        typ = both[1] if paren else both[0]
+                        if typ == NOT and not paren:
+                            if lowest_after(ops) > 4:
+                                return None
+                            ops.append((4, True, word, s))
+                            prev = NOT
+                            want = True
+                            continue
+                        if typ != (FUNC if paren else NAME):
+                            return None
+                    elif paren and func_ok.get(prev) is not True:
                         return None
-                    frames.append((PAREN, operands, ops, min_prec, s - ls))
-                    operands, ops, min_prec = [], [], 1
-                    mode = WANT
-                    continue
-                elif typ == FUNC:
-                    if len(frames) > max_frames:
+                    if paren:  # a call: FUNC and its "("
+                        if len(frames) > max_frames:
+                            return None
+                        frames.append((CALL, operands, ops, s, word, []))
+                        operands, ops = [], []
+                        col += 1
+                        prev = "("
+                        want = True
+                        continue
+                    operands.append(Name(word, line, s, col))
+                    prev = NAME
+                elif other:
+                    col = s + len(other)
+                    if other == "(":
+                        if len(frames) > max_frames:
+                            return None
+                        frames.append((PAREN, operands, ops, s))
+                        operands, ops = [], []
+                        prev = other
+                        want = True
+                        continue
+                    if other[0] in digits or (other[0] == "." and other != "."):
+                        if not number_ok.get(prev):
+                            return None
+                        # _Lower._number (an int of too many digits: ValueError, below)
+                        if other.isdigit():
+                            number = int(other)
+                        else:
+                            number = float(other)
+                            if number == _INF:
+                                return None
+                        operands.append(Num(number, None, line, s, col))
+                        prev = NUMBER
+                    elif other == "-" or other == "+":
+                        if lowest_after(ops) > 8:
+                            return None
+                        ops.append((8, True, other, s))
+                        prev = other
+                        want = True
+                        continue
+                    elif other == ")" and not operands and not ops and frames and frames[-1][0] == CALL and not frames[-1][5]:
+                        # f(): no argument (a new sequence is empty only right after the "(")
+                        frame = frames.pop()
+                        operands, ops = frame[1], frame[2]
+                        operands.append(call(frame[4], (), line, frame[3], col))
+                        prev = other
+                    else:
                         return None
-                    frames.append((CALL, operands, ops, min_prec, s - ls, value, []))
-                    operands, ops, min_prec = [], [], 1
-                    mode = CALL_LPAR
-                    continue
                 else:
-                    return None
+                    return None  # (a string)
                 attr_ok = True
-                mode = AFTER
+                want = False
+            # the end of the line
+            if want:
+                return None
+            while ops:
+                entry = ops.pop()
+                if entry[1]:
+                    operands[-1] = Unary(entry[2], operands[-1], line, entry[3], col)
+                else:
+                    right = operands.pop()
+                    left = operands[-1]
+                    operands[-1] = BinOp(entry[2], left, right, line, left.span.col, col)
+            node = operands[0]
+            if frames and frames[-1][0] == COND:
+                return None
+            while frames and frames[-1][0] == ORELSE:
+                _kind, then, cond = frames.pop()
+                node = Cond(cond, then, node, line, then.span.col, col)
+            if frames:
+                return None
+            # no character was skipped: the newline token is next
+            m = match_token(text, col + ls)
+            if m is None or m.lastindex != _NL:
+                return None
+            if eol - start > limit and (eol - start > 4000 or not _depth_at_most(node, MAX_EXPR_DEPTH)):
+                return None  # (each token is a character at least, and makes 3 nodes at most)
+            return node, m
         except (_Bail, ValueError):  # a number out of range, a malformed operator: the LALR parser's
             return None
-        return None  # the text ends without a newline, or a character no token matches
 
     out = dict(none)
     # ---- let NAME = expr
@@ -1915,19 +2014,18 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
             if act is not None:
                 row["let!"] = let_done if type(act) is int else act
 
-        def read_let(match, text, line, line_start):
-            """``NAME = expr`` and its newline, read with ``match`` (the lexer's scanner,
-            just after ``let``). Returns (the Let's name, its expression, the newline's
+        # after `let`, the tokens NAME (any word) and "=" (not "=="), as the lexer reads them
+        let_header = re.compile(rf"[ \t\f]*+({_WORD_RE})[ \t\f]*+=(?!=)").match
+
+        def read_let(text, pos, line, line_start):
+            """``NAME = expr`` and its newline, from ``pos`` (just after ``let``) on
+            ``line``. Returns (the Let's name, its expression, the newline's token regex
             match) or None."""
-            m = match()
-            if m is None or m.lastindex != _WORD:
-                return None
-            name = m.group(_WORD)
-            m = match()
-            if m is None or m.lastindex != _PUNCT or m.group(_PUNCT) != "=":
+            m = let_header(text, pos)
+            if m is None:
                 return None
             got = expression(text, line, line_start - 1, let_first, m.end())
-            return None if got is None else (name, got[0], got[1])
+            return None if got is None else (m.group(1), got[0], got[1])
 
         out.update(let_read=read_let, let_done=let_done)
 
@@ -2323,6 +2421,7 @@ def _get():
     if lexer.use_fast_path(driver.rows, lower, tables) and cacheable:
         _save_tables(path, tables)  # with the fast path's table facts
     driver.let_done = lexer.let_done
+    lexer.append_let = driver.append_let
     st.update(lower=lower, lexer=lexer, terms=tables["literals"], driver=driver)
     return st
 
@@ -2391,22 +2490,11 @@ class _Driver:
         push_value = value_stack.append
         ps = _DriverState(self.conf, state_stack, value_stack)
         tok = None
-        let_done, lanes = self.let_done, self.let_lanes
+        append_let = self.append_let
         for tok in lexer.lex(text, ps):
             typ = tok.type
-            if typ == "let!" and state_stack[-1] == let_done and len(state_stack) > 2:
-                # a let statement after another: where the table only adds the one
-                # before to the block's list of statements (_let_lane), do just that
-                key = (state_stack[-3], state_stack[-2])
-                data = lanes.get(key, lanes)
-                if data is lanes:
-                    data = lanes[key] = _let_lane(rows, key[0], key[1], let_done)
-                if data is not None:
-                    block = value_stack[-2]
-                    if type(block) is _Tree and block.data == data:
-                        block.children.append(value_stack[-1])
-                        value_stack[-1] = tok.value
-                        continue
+            if typ == "let!" and append_let(state_stack, value_stack, tok.value) is not None:
+                continue
             while True:
                 try:  # (a subscript is cheaper than .get; a missing action is rare)
                     act = rows[state_stack[-1]][typ]
@@ -2455,6 +2543,29 @@ class _Driver:
             state_stack.append(rows[state_stack[-1]][origin])
             if state_stack[-1] == end_state:
                 return value_stack[-1]
+
+    def append_let(self, state_stack, value_stack, let: ir.Let) -> list | None:
+        """A let statement after another (``let!`` on ``let_done``): where the table
+        only adds the one before to the block's list of statements and shifts to
+        ``let_done`` again (_let_lane), do just that; returns the list (None: the table's
+        way). The stacks are then as before but for the top value, so the lexer adds
+        the next lets of a run to that list itself, with no token and no trip through
+        the driver's loop."""
+        if state_stack[-1] != self.let_done or len(state_stack) < 3:
+            return None
+        key = (state_stack[-3], state_stack[-2])
+        lanes = self.let_lanes
+        data = lanes.get(key, lanes)
+        if data is lanes:
+            data = lanes[key] = _let_lane(self.rows, key[0], key[1], self.let_done)
+        if data is None:
+            return None
+        block = value_stack[-2]
+        if type(block) is not _Tree or block.data != data:
+            return None
+        block.children.append(value_stack[-1])
+        value_stack[-1] = let
+        return block.children
 
 
 def _let_lane(rows, below: int, top: int, let_done: int):
