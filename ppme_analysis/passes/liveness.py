@@ -84,7 +84,7 @@ def expr_walk(e: ir.Node):
             stack.extend(reversed(kids))
 
 
-@dataclass
+@dataclass(slots=True)  # (one per let: no __dict__ each)
 class Binding:
     """A name bound by the program: a local (``let``) or a particle variable."""
 
@@ -275,27 +275,44 @@ class _ModelBuilder:
     # ---- statements
     def _block(self, stmts, env: _Env) -> None:
         m = self.m
-        bindings = m.bindings
-        level = len(self.frames) - 1
+        bindings, uid_of, writes, expr_info = m.bindings, m.uid_of, m.writes, m.expr_info
+        names, seen, props, plain = env.names, env.seen, env.props, env.plain
+        depth = len(self.frames)
+        level = depth - 1
         # the write sets of the enclosing frames (nested statements push and pop theirs)
         frame_writes = [m.frame_writes[id(f)] for f in self.frames]
+        v = self._v
         for s in stmts:
             if s.__class__ is _Let:  # what _stmt does for a let (most statements), inline
-                self._expr(s.value, env)
+                value = s.value
+                if value is not None:  # _expr(value, env), inline
+                    acc = self.acc = set()
+                    events = self.events = []
+                    self.whole = True
+                    try:
+                        flags = v(value, env, depth, True)[2]
+                    except RecursionError:  # (see _expr)
+                        self._expr_iter(value, env)
+                    else:
+                        if self.whole:
+                            expr_info[id(value)] = (acc, events or (), flags)
                 uid = len(bindings)
                 name = s.name
                 bindings.append(Binding(uid, "local", name, s, level))
-                m.uid_of[id(s)] = uid
+                uid_of[id(s)] = uid
                 local = ("local", uid)
-                env.names[name] = local  # env.bind(name, local), inline
-                env.seen.pop(name, None)
-                env.props.pop(name, None)
+                names[name] = local  # env.bind(name, local), inline
+                if name in seen:  # (rarely: a name is looked up before its let)
+                    del seen[name]
+                if name in props:
+                    del props[name]
                 syms = frozenset((local,))
-                m.writes[id(s)] = syms
-                # what _name gives for a read of it in this block (the usual next statement)
-                env.plain[name] = (syms, level, [local])
+                writes[id(s)] = syms
+                # what _name gives for a read of it in this block (the usual next statement);
+                # its value symbols are syms itself (sets: acc.update reuses their hashes)
+                plain[name] = (syms, level, syms)
                 for fw in frame_writes:
-                    fw.add(local)
+                    fw.update(syms)  # (add(local), with the hash syms keeps)
             else:
                 self._stmt(s, env)
 
@@ -324,7 +341,7 @@ class _ModelBuilder:
             syms = frozenset((local,))
             m.writes[id(s)] = syms
             # what _name gives for a read of it in this block (the usual next statement)
-            env.plain[name] = (syms, len(self.frames) - 1, [local])
+            env.plain[name] = (syms, len(self.frames) - 1, syms)
             frame_writes = m.frame_writes
             for f in self.frames:
                 frame_writes[id(f)].add(local)
@@ -418,7 +435,7 @@ class _ModelBuilder:
         events = self.events = []
         self.whole = True
         try:
-            summary = self._v(e, env, 0, len(self.frames), True)
+            summary = self._v(e, env, len(self.frames), True)
         except RecursionError:
             # a hand-built tree deeper than the parser allows: resolve it without
             # recursion (names already resolved resolve the same way again); the passes
@@ -428,7 +445,7 @@ class _ModelBuilder:
         if self.whole:  # (few objects per statement: the collector walks every one)
             self.m.expr_info[id(e)] = (acc, events or (), summary[2])
 
-    def _v(self, n, env: _Env, rd: int, depth: int, res: bool) -> tuple:
+    def _v(self, n, env: _Env, loops: int, res: bool) -> tuple:
         """Resolve the names below ``n`` (``res``; else only read what is resolved) and
         return what the operators pass needs of ``n``: ``(cost, dep, flags)``.
 
@@ -438,7 +455,7 @@ class _ModelBuilder:
         calls random/gauss/an extern), _DIFF_F (applies an operator), _READS_F (reads a
         symbol), _INTEREST_F (holds an application the operators pass tracks or a part it
         may hoist out of a loop). Nodes with _INTEREST_F are kept in ``op_info``.
-        ``depth``: loop frames around the statement; ``rd``: reductions around ``n``.
+        ``loops``: the loops around ``n``: frames around the statement, then reductions.
         """
         t = type(n)
         if t is _BinOp:
@@ -467,7 +484,7 @@ class _ModelBuilder:
                     self.events.append(left)
                 lc, ld, lf = 0, got[1], 4  # _READS_F
             else:
-                lc, ld, lf = v(left, env, rd, depth, res)
+                lc, ld, lf = v(left, env, loops, res)
             rt = right.__class__
             if rt is _Num:
                 rc, rdep, rf = 0, -1, 0
@@ -488,7 +505,7 @@ class _ModelBuilder:
                     self.events.append(right)
                 rc, rdep, rf = 0, got[1], 4  # _READS_F
             else:
-                rc, rdep, rf = v(right, env, rd, depth, res)
+                rc, rdep, rf = v(right, env, loops, res)
             f = lf | rf
             dep = ld if ld > rdep else rdep
             if n.op == "^" and not (
@@ -532,7 +549,7 @@ class _ModelBuilder:
                 syms = m.sym.get(id(n))
                 if syms is not None:
                     return 0, _dep_of(syms, m), _READS_F
-            cost, dep, f = self._v(n.value, env, rd, depth, res)
+            cost, dep, f = self._v(n.value, env, loops, res)
         elif t is _Call:
             m = self.m
             func = n.func
@@ -556,7 +573,7 @@ class _ModelBuilder:
                     if got[1] > dep:
                         dep = got[1]
                     continue
-                c, d, g = self._v(a, env, rd, depth, sub)
+                c, d, g = self._v(a, env, loops, sub)
                 cost += c
                 f |= g
                 if d > dep:
@@ -577,13 +594,13 @@ class _ModelBuilder:
                     self.acc.update(got[2])
                 cost, dep, f = 0, got[1], 4  # _READS_F
             else:
-                cost, dep, f = self._v(a, env, rd, depth, res)
+                cost, dep, f = self._v(a, env, loops, res)
             if n.op == "not":
                 cost += 1
         elif t is _Diff:
             if res:
                 self.events.append(n)
-            cost, dep, f = self._v(n.operand, env, rd, depth, res)
+            cost, dep, f = self._v(n.operand, env, loops, res)
             cost += _BIG_COST
             f |= _DIFF_F | _INTEREST_F
         elif t is _Reduction:
@@ -593,14 +610,14 @@ class _ModelBuilder:
                 sets = (n.set,) if n.set in m.sets else ()
                 # a reduction is a loop: its variable is bound one frame inside the
                 # enclosing statement loops and reductions
-                b = Binding(len(m.bindings), "reduction", n.var, n, depth + rd, sets=sets)
+                b = Binding(len(m.bindings), "reduction", n.var, n, loops, sets=sets)
                 m.bindings.append(b)
                 m.uid_of[id(n)] = b.uid
                 inner.bind(n.var, ("pvar", b.uid))
             else:
                 inner = env
             if n.expr is not None:
-                cost, dep, f = self._v(n.expr, inner, rd + 1, depth, res)
+                cost, dep, f = self._v(n.expr, inner, loops + 1, res)
             else:
                 cost, dep, f = 0, -1, 0
             cost += _BIG_COST
@@ -612,7 +629,7 @@ class _ModelBuilder:
                           default=-1)
             f = (f & ~_READS_F) | (_READS_F if reads else 0)
         elif t is _IfExp:
-            cost, dep, f = self._v(n.cond, env, rd, depth, res)
+            cost, dep, f = self._v(n.cond, env, loops, res)
             for c in (n.then, n.orelse):
                 if c.__class__ is _Name and res and (got := env.plain.get(c.id)) is not None:
                     self.sym[id(c)] = got[0]  # (a name resolved here before, inline)
@@ -622,7 +639,7 @@ class _ModelBuilder:
                     if got[1] > dep:
                         dep = got[1]
                     continue
-                c, d, g = self._v(c, env, rd, depth, res)
+                c, d, g = self._v(c, env, loops, res)
                 cost += c
                 f |= g
                 if d > dep:
@@ -631,17 +648,25 @@ class _ModelBuilder:
         else:  # an expression kind the operators pass does not know: only its parts
             cost, dep, f = 0, -1, 0
             for c in expr_children(n):
-                c, d, g = self._v(c, env, rd, depth, res)
+                c, d, g = self._v(c, env, loops, res)
                 cost += c
                 f |= g
                 if d > dep:
                     dep = d
-        if not f & 7 and t is not _Reduction:  # 7: _IMPURE_F | _DIFF_F | _READS_F
-            cost = 0  # only literals: the compiler folds it
-        # (3: _IMPURE_F | _DIFF_F; 2: _HOIST_MIN_COST)
-        elif not f & 3 and cost >= 2 and dep + 2 <= depth + rd:
-            f |= _INTEREST_F  # may be hoisted out of a loop (the operators pass decides)
-        if f & _INTEREST_F:
+        # (7: _IMPURE_F | _DIFF_F | _READS_F; 3: _IMPURE_F | _DIFF_F; 2: _HOIST_MIN_COST;
+        # the test most parts fail, reading something of the innermost loop, first)
+        if not f & 7:
+            if t is not _Reduction:
+                cost = 0  # only literals: the compiler folds it
+            elif dep + 2 <= loops and cost >= 2:
+                f |= _INTEREST_F  # may be hoisted out of a loop (the operators pass decides)
+                self.m.op_info[id(n)] = (cost, dep, f | _HOIST_F)
+                return cost, dep, f
+        elif dep + 2 <= loops and cost >= 2 and not f & 3:
+            f |= _INTEREST_F  # (likewise)
+            self.m.op_info[id(n)] = (cost, dep, f | _HOIST_F)
+            return cost, dep, f
+        if f & 8:  # _INTEREST_F
             self.m.op_info[id(n)] = (cost, dep, f)
         return cost, dep, f
 
@@ -660,7 +685,7 @@ class _ModelBuilder:
             b = m.bindings[s[1]]
             props = [("prop", st, n.attr) for st in b.sets if n.attr in m.props[st]]
             got = self.prop_syms[(s, n.attr)] = (
-                frozenset(props + [s]), b.level, props, b.kind == "neighbour")
+                frozenset(props + [s]), b.level, frozenset(props), b.kind == "neighbour")
         cache = env.props.get(base.id)
         if cache is None:
             cache = env.props[base.id] = {}
@@ -683,8 +708,9 @@ class _ModelBuilder:
         else:
             got = self.name_syms.get(s)
             if got is None:
+                one = frozenset({s})
                 got = self.name_syms[s] = (
-                    frozenset({s}), _dep_of((s,), m), [s] if s[0] in _VALUE_KINDS else [])
+                    one, _dep_of((s,), m), one if s[0] in _VALUE_KINDS else ())
             env.plain[n.id] = got
             m.sym[id(n)] = got[0]
         if got[2]:
@@ -782,9 +808,16 @@ _OP_IMPURE = frozenset(("random", "gauss", "removed"))
 _HOIST_MIN_COST = 2
 _EXPENSIVE_COST, _BIG_COST = 8, 20
 _IMPURE_F, _DIFF_F, _READS_F, _INTEREST_F = 1, 2, 4, 8
+# in op_info only (never OR-ed into a parent's flags): the part passes every test the
+# operators pass makes before it looks for the loop to hoist it out of (pure, reads
+# something or is a reduction, costs HOIST_MIN_COST, and reads nothing of the innermost
+# loop around it); a part without it is never hoisted
+_HOIST_F = 16
 # (_ModelBuilder._v spells _IMPURE_F | _DIFF_F | _READS_F as 7, _IMPURE_F | _DIFF_F as 3,
-# _HOIST_MIN_COST as 2 and _READS_F as 4: one constant instead of global look-ups per node)
-assert (_IMPURE_F | _DIFF_F | _READS_F, _IMPURE_F | _DIFF_F, _HOIST_MIN_COST, _READS_F) == (7, 3, 2, 4)
+# _HOIST_MIN_COST as 2, _READS_F as 4 and _INTEREST_F as 8: one constant instead of global
+# look-ups per node)
+assert (_IMPURE_F | _DIFF_F | _READS_F, _IMPURE_F | _DIFF_F, _HOIST_MIN_COST, _READS_F,
+        _INTEREST_F) == (7, 3, 2, 4, 8)
 _NO_READS = frozenset()
 
 
@@ -1142,17 +1175,18 @@ class _Readers:
     """Who reads whom (outside its own update): the reverse of ``deps``, built when first
     asked for, since only the message of a value written but never used needs it."""
 
-    def __init__(self, deps: dict):
-        self.deps = deps
+    def __init__(self, *deps: dict):
+        self.deps = deps  # (deps, let_deps of _Liveness: a symbol's value is made of both)
         self.table: dict | None = None
 
     def get(self, x, default=()):
         if self.table is None:
             self.table = {}
-            for t, ds in self.deps.items():
-                for d in ds:
-                    if d != t:
-                        self.table.setdefault(d, set()).add(t)
+            for table in self.deps:
+                for t, ds in table.items():
+                    for d in ds:
+                        if d != t:
+                            self.table.setdefault(d, set()).add(t)
         return self.table.get(x, default)
 
 
@@ -1162,12 +1196,19 @@ class _Liveness:
         self.m = model
         self.report = report or ctx.report
         self.deps: dict[tuple, set] = {}  # symbol -> the symbols its value is made from
+        # a let's local -> what its value reads: the model's summary set itself (never
+        # changed; not copied into deps, and later writes of the local go to deps)
+        self.let_deps: dict[tuple, set] = {}
+        # what the lets of _block read, added to read_any after the walk in one go
+        self.let_reads: list = []
         self.roots: set = set()
         self.read_any: set = set()  # value symbols read anywhere (not as their own update)
         self.written: set = set()
         self.across: dict[tuple, list] = {}  # ("prop", set, P) -> reasons (ghosting)
         self.ghost_written: set = set()
         self.write_stmts: list = []  # (stmt, target symbols)
+        # the target symbols of the lets of _block (their statement: the local's binding)
+        self.let_targets: list = []
         self.first_read_unset: dict[tuple, ir.Node] = {}  # L007 findings
         self.block_len: dict | None = None
         self.name_spans: dict | None = None
@@ -1238,6 +1279,11 @@ class _Liveness:
                     self.deps.setdefault(x, set()).update(r - {x})
                     self.read_any |= r
         self.init_done: set = set()  # ("prop", set, P) written for every particle so far
+        # the values declared without an initial value: the only reads _use notes (L007)
+        self.uninit = frozenset(
+            [("prop", sname, p) for sname, props in m.props.items()
+             for p, pdecl in props.items() if pdecl is not None and pdecl.init is None]
+            + [("contact", c) for c, cdecl in m.contacts.items() if cdecl.init is None])
         for d in prog.decls:
             if isinstance(d, ir.Init):
                 self._block(d.body, frozenset(), {})
@@ -1246,6 +1292,7 @@ class _Liveness:
                 for e in (d.dt, d.steps, d.until):
                     self.roots |= self._reads(e)
                 self._block(d.body, frozenset(), {})
+        self.read_any.update(*self.let_reads)
         live = self._live()
         self._report(live)
 
@@ -1293,8 +1340,10 @@ class _Liveness:
         writes = m.writes
         expr_info = m.expr_info
         deps = self.deps
-        written = self.written
-        write_stmts = self.write_stmts
+        let_deps = self.let_deps
+        let_targets = self.let_targets
+        let_reads = self.let_reads
+        uninit = self.uninit
         for s in stmts:
             if s.__class__ is _Let:  # the most common statement: _stmt inline
                 value = s.value
@@ -1303,22 +1352,24 @@ class _Liveness:
                     r = info[0]  # what _reads gives for a summary without events
                 else:
                     r = self._reads(value)
-                for x in r:
-                    if x[0] != "local":  # (_use does nothing for a local)
-                        self._use(r, s, through)
-                        break
+                if uninit and not uninit.isdisjoint(r):
+                    self._use(r, s, through)
                 else:
-                    self.read_any |= r
+                    let_reads.append(r)  # what _use does for reads of values that have one
                 targets = writes.get(id(s), ())
                 for t in targets:  # _write(s, targets, r, ctl), inline
-                    dep = deps.get(t)
-                    if dep is None:
-                        dep = deps[t] = set()
-                    dep |= r
-                    if ctl:
-                        dep |= ctl
-                written.update(targets)
-                write_stmts.append((s, targets))
+                    if ctl or t in deps or t in let_deps:  # (the last two: never, since
+                        dep = deps.get(t)  # nothing writes a let's local before it)
+                        if dep is None:
+                            dep = deps[t] = set()
+                        dep |= r
+                        if ctl:
+                            dep |= ctl
+                    else:
+                        let_deps[t] = r
+                # (self.written is only asked about properties and contacts: a let
+                # writes a local)
+                let_targets.append(targets)
                 continue
             got = self._stmt(s, ctl, through)
             if got:
@@ -1369,14 +1420,21 @@ class _Liveness:
             self._block(s.body, ctl, dict(through))
             if s.neighbours_of is not None:
                 return set()
-            # writes through the loop's particle at the body's top level cover the set
+            # writes through the loop's particle at the body's top level cover the set, and
+            # `if c: p.X = a else: p.X = b` there too
             done = set()
-            for st in s.body:
-                if isinstance(st, ir.Assign) and st.op == "=" and isinstance(st.target, ir.Attr):
-                    syms = m.sym.get(id(st.target), frozenset())
-                    if b is not None and ("pvar", b.uid) in syms:
-                        done |= {x for x in syms if x[0] == "prop"}
-            done |= self._covered_by_ifs(s.body, b)
+            if b is not None:
+                pvar = ("pvar", b.uid)
+                for st in s.body:
+                    if st.__class__ is _Let:
+                        continue  # (most statements)
+                    if isinstance(st, ir.Assign):
+                        if st.op == "=" and isinstance(st.target, ir.Attr):
+                            syms = m.sym.get(id(st.target), frozenset())
+                            if pvar in syms:
+                                done |= {x for x in syms if x[0] == "prop"}
+                    elif isinstance(st, ir.If) and st.orelse:
+                        done |= self._both(st, b)
             self.init_done |= done
             return done
         if isinstance(s, ir.Integrate):
@@ -1406,16 +1464,6 @@ class _Liveness:
             return set()
         return set()
 
-    def _covered_by_ifs(self, body, b) -> set:
-        # `if c: p.X = a else: p.X = b` at the top level writes X for every particle
-        out = set()
-        if b is None:
-            return out
-        for st in body:
-            if isinstance(st, ir.If) and st.orelse:
-                out |= self._both(st, b)
-        return out
-
     def _both(self, st: ir.If, b) -> set:
         def top(stmts):
             got = set()
@@ -1432,14 +1480,22 @@ class _Liveness:
 
     # ---- liveness: everything the roots are made from
     def _live(self) -> set:
-        live = set()
-        todo = list(self.roots)
-        while todo:
-            x = todo.pop()
-            if x in live:
-                continue
-            live.add(x)
-            todo.extend(self.deps.get(x, ()))
+        # breadth first, a level at a time: the unions and differences run over whole sets
+        deps, let_deps = self.deps, self.let_deps
+        live = set(self.roots)
+        frontier = live
+        while frontier:
+            reached = set()
+            for x in frontier:
+                d = deps.get(x)
+                if d:
+                    reached |= d
+                d = let_deps.get(x)
+                if d:
+                    reached |= d
+            reached -= live
+            live |= reached
+            frontier = reached
         return live
 
     # ---- findings and facts
@@ -1447,12 +1503,10 @@ class _Liveness:
         ctx, m = self.ctx, self.m
         src = ctx.source
         facts = LivenessFacts()
-        readers = _Readers(self.deps)  # who reads whom: only asked for L006 messages
+        readers = _Readers(self.deps, self.let_deps)  # who reads whom: only asked for L006 messages
 
-        # every symbol named anywhere (the model shares one frozenset between the names
-        # resolving to the same symbol: union each distinct one once; only asked whether
-        # a symbol is in it)
-        all_syms: set = set().union(*set(m.sym.values()))
+        # every symbol named anywhere (only asked whether a symbol is in it)
+        all_syms: set = set().union(*m.sym.values())
         all_syms |= self.read_any | self.written
 
         # properties
@@ -1544,7 +1598,8 @@ class _Liveness:
         facts.contacts_used = tuple(used_contacts)
 
         # params: any read counts (they cost nothing at run time, but clutter the scene)
-        used_params = {x[1] for x in all_syms if x[0] == "param"}
+        # (a name is a param symbol only when the program declares that param)
+        used_params = {p for p in m.params if ("param", p) in all_syms}
         for pname, p in m.params.items():
             if pname not in used_params:
                 self.report(UnusedParam(self._span(p), param=pname, fixes=delete_lines_fix(
@@ -1602,9 +1657,13 @@ class _Liveness:
 
     def _unused_locals(self) -> None:
         m, ctx = self.m, self.ctx
-        read = {x[1] for x in self.read_any if x[0] == "local"}
-        for b in m.bindings:
-            if b.kind != "local" or b.uid in read or b.name.startswith("_"):
+        # every local is written by its let (m.writes): the written locals nothing reads,
+        # in binding order
+        unread = sorted(x[1] for x in set().union(*m.writes.values()) - self.read_any
+                        if x[0] == "local")
+        for uid in unread:
+            b = m.bindings[uid]
+            if b.kind != "local" or b.name.startswith("_"):
                 continue
             let = b.node
             fixes = ()
@@ -1647,6 +1706,10 @@ class _Liveness:
         for stmt, targets in self.write_stmts:
             if targets and live.isdisjoint(targets):
                 dead_ids.add(id(stmt))
+        # a let writes its one local: dead when that is not live (its binding's node)
+        bindings = self.m.bindings
+        for x in set().union(*self.let_targets) - live:
+            dead_ids.add(id(bindings[x[1]].node))
         if not dead_ids:
             return dead  # a compound statement is dead only when what it holds is
         # compound statements all of whose contents are dead are dead too

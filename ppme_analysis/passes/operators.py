@@ -37,6 +37,7 @@ Invariants in ``init`` (which runs once) are recorded but not reported.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from operator import attrgetter
 
 from .. import ir
 from ..diagnostics import INFO, WARNING, Rule
@@ -46,6 +47,7 @@ from .liveness import (
     _DIFF_F,
     _EXPENSIVE_COST,
     _EXPR_KIDS,
+    _HOIST_F,
     _HOIST_MIN_COST,
     _IMPURE_F,
     _INTEREST_F,
@@ -66,6 +68,8 @@ EXPENSIVE = EXPENSIVE_FUNCS
 IMPURE = _OP_IMPURE
 HOIST_MIN_COST = _HOIST_MIN_COST
 DIFF_SYMBOL = {"lap": "∇²", "grad": "∇", "div": "∇·", "partial": "∂"}
+_UNSEEN = object()  # (an argument not given)
+_binding_name = attrgetter("name")
 STAGES = {"rk4": 4, "euler": 1, "leapfrog": 1, "verlet": 1}
 
 
@@ -309,7 +313,7 @@ class _LazyInfo:
 
 
 class _Entry:
-    __slots__ = ("node", "reads", "stamp", "group", "derived")
+    __slots__ = ("node", "reads", "stamp", "group", "derived", "skey", "bucket")
 
     def __init__(self, node, reads, stamp, derived=None):
         self.node = node
@@ -319,6 +323,10 @@ class _Entry:
         self.stamp = stamp
         self.group: RedundantGroup | None = None
         self.derived = derived  # DerivedField for field entries
+        # calls and powers (see _Operators._repeat_key): the structural key (None until
+        # needed) and the bucket the entry is kept in
+        self.skey = None
+        self.bucket = None
 
 
 # --------------------------------------------------------------------------- the pass
@@ -364,6 +372,9 @@ class _Operators:
         self.ver: dict[tuple, int] = {}  # symbol -> clock of its last write
         self.clock = 0
         self.avail: dict[tuple, _Entry] = {}
+        # the available calls and powers, by _bucket: one _Entry, or a dict structural key
+        # -> _Entry once a second value falls in the bucket (see _repeat_key)
+        self.buckets: dict[tuple, _Entry | dict] = {}
         self.scopes: list[list] = []
         self.block: DerivedBlock | None = None
         self.block_scope = 0  # index in self.scopes of the current block's scope
@@ -378,7 +389,7 @@ class _Operators:
         names = set(m.params) | set(m.sets) | set(m.nlists) | set(m.contacts) | set(m.externs)
         for props in m.props.values():
             names |= set(props)
-        names |= {b.name for b in m.bindings}
+        names.update(map(_binding_name, m.bindings))  # (one per let: no Python loop)
         return names
 
     # ---- driver
@@ -394,6 +405,7 @@ class _Operators:
         # each region starts afresh: a time step sees nothing computed in the previous one
         self.ver.clear()
         self.avail.clear()
+        self.buckets.clear()
         self.region = name
         self.block = None
         self.scopes = [[]]
@@ -439,29 +451,36 @@ class _Operators:
             fn(*args)
         finally:
             for k in self.scopes.pop():
-                self.avail.pop(k, None)
+                if k.__class__ is _Entry:  # a call or a power: see _repeat_key
+                    st = self.buckets.get(k.bucket)
+                    if st is k:
+                        del self.buckets[k.bucket]
+                    elif st is not None and st.__class__ is not _Entry:
+                        st.pop(k.skey, None)
+                else:
+                    self.avail.pop(k, None)
 
     # ---- statements
+    # A let writes only its own new local, and every read of that local comes after the
+    # let in this walk (a read before it, or in its own value, names another binding), so
+    # no value computed before the let reads it: a let never moves the write clock. A let
+    # whose value holds nothing to merge nor to hoist (the scene model's summary says so)
+    # needs no visit at all; that is most statements.
     def _block(self, stmts) -> None:
-        writes = self.m.writes
-        last = self.ver
+        expr_info = self.m.expr_info
         for s in stmts:
             if s.__class__ is _Let:  # the most common statement: _stmt inline
-                self._expr(s.value)
-                syms = writes.get(id(s))
-                if syms:  # _bump(syms), inline
-                    t = self.clock
-                    for x in syms:
-                        last[x] = t
-                    self.clock = t + 1
+                value = s.value
+                summary = expr_info.get(id(value))
+                if summary is None or summary[2] & _INTEREST_F:
+                    self._expr(value, summary)
             else:
                 self._stmt(s)
 
     def _stmt(self, s) -> None:
         m = self.m
         if isinstance(s, ir.Let):
-            self._expr(s.value)
-            self._bump(m.writes.get(id(s), ()))
+            self._expr(s.value)  # (no write clock: see _block)
         elif isinstance(s, ir.Assign):
             self._expr(s.value)
             self._bump(m.writes.get(id(s), ()))
@@ -626,11 +645,14 @@ class _Operators:
             out[id(n)] = _Info(key, reads, dep, pure, cost, literal, diff)
         return out
 
-    def _expr(self, e) -> None:
+    def _expr(self, e, summary=_UNSEEN) -> None:
+        """Track the applications and invariants of one expression; ``summary``: its
+        ``expr_info`` entry when the caller looked it up already."""
         if e is None:
             return
         m = self.m
-        summary = m.expr_info.get(id(e))
+        if summary is _UNSEEN:
+            summary = m.expr_info.get(id(e))
         if summary is None:  # not summarised when the model was built
             self._expr_walk(e)
             return
@@ -649,8 +671,7 @@ class _Operators:
             if cost == 0 and not f & _DIFF_F:
                 continue  # a literal: nothing to hoist or merge in it
             level = None
-            if (cost >= HOIST_MIN_COST and not f & (_IMPURE_F | _DIFF_F) and d + len(reds)
-                    and (f & _READS_F or type(n) is ir.Reduction)):
+            if f & _HOIST_F:  # (the tests of _hoist_level before its loop: see _HOIST_F)
                 # the outermost enclosing loop it does not depend on, if the innermost
                 k = dep + 1
                 if k < d:
@@ -667,12 +688,12 @@ class _Operators:
                 # an expensive pure call that reads something (else the compiler folds it)
                 if (n.func in EXPENSIVE and n.func not in externs and not f & _IMPURE_F
                         and f & (_DIFF_F | _READS_F)
-                        and self._repeat_key(n, True, self._key(n), None)):
+                        and self._repeat_key(n, True, None, None)):
                     continue  # a repeat: its parts are part of the repeat
             elif t is _BinOp:
                 if (n.op == "^" and not f & _IMPURE_F and f & (_DIFF_F | _READS_F)
                         and not _small_int(n.right)
-                        and self._repeat_key(n, False, self._key(n), None)):
+                        and self._repeat_key(n, False, None, None)):
                     continue
             elif t is _Diff:
                 if self._diff(n, self._lazy_info(n, cost, dep, f)):
@@ -706,11 +727,20 @@ class _Operators:
         return k
 
     def _k(self, n) -> int:
-        t = type(n)
-        if t is ir.BinOp:  # the most common inner node first
-            lk = self._k(n.left)
+        t = n.__class__
+        if t is _BinOp:  # the most common inner node first
+            left = n.left
+            if left.__class__ is _Name:  # a name read before with these symbols, inline
+                syms = self.m.sym.get(id(left))
+                known = self.leaf_keys.get(syms) if syms is not None else None
+                if known is not None and known[0] == left.id and known[1] is _Name:
+                    lk = known[3]
+                else:
+                    lk = self._k(left)
+            else:
+                lk = self._k(left)
             r = n.right
-            if r.__class__ is ir.Num and r.unit is None:  # x^2, x/2: the number inline
+            if r.__class__ is _Num and r.unit is None:  # x^2, x/2: the number inline
                 # the key of ("N", value, None), by value (a dict compares keys as the
                 # tuple compares its items, so 2 and 2.0 share one, as there)
                 rk = self.num_keys.get(r.value)
@@ -721,53 +751,45 @@ class _Operators:
                 rk = self._k(r)
             intern = self.intern
             return intern.setdefault(("b", n.op, lk, rk), len(intern))
-        syms = self.m.sym.get(id(n)) if t is ir.Attr or t is ir.Name else None
-        if syms is not None:
-            # the key of a name (property access) read before with these symbols
-            word = n.id if t is ir.Name else n.attr
-            known = self.leaf_keys.get(syms)
-            if known is not None and known[0] == word and known[1] is t and (
-                    t is ir.Name or known[2] == n.value.id):
-                return known[3]
-            # which binding a name stands for is part of its identity (see _info)
-            bound = self.bound.get(syms)
-            if bound is None:
-                bound = self.bound[syms] = tuple(
-                    [x[1] for x in syms if x[0] == "pvar" or x[0] == "local"])
-            if t is ir.Attr:
-                tag = ("a", n.attr, n.value.id, bound)
-            else:
-                tag = ("n", n.id, bound)
-            intern = self.intern
-            k = intern.setdefault(tag, len(intern))
-            self.leaf_keys[syms] = (word, t, n.value.id if t is ir.Attr else None, k)
-            return k
-        elif t is ir.BinOp:
-            lk = self._k(n.left)
-            r = n.right
-            if r.__class__ is ir.Num and r.unit is None:  # x^2, x/2: the number inline
+        if t is _Name or t is _Attr:
+            syms = self.m.sym.get(id(n))
+            if syms is not None:
+                # the key of a name (property access) read before with these symbols
+                word = n.id if t is _Name else n.attr
+                known = self.leaf_keys.get(syms)
+                if known is not None and known[0] == word and known[1] is t and (
+                        t is _Name or known[2] == n.value.id):
+                    return known[3]
+                # which binding a name stands for is part of its identity (see _info)
+                bound = self.bound.get(syms)
+                if bound is None:
+                    bound = self.bound[syms] = tuple(
+                        [x[1] for x in syms if x[0] == "pvar" or x[0] == "local"])
+                if t is _Attr:
+                    tag = ("a", n.attr, n.value.id, bound)
+                else:
+                    tag = ("n", n.id, bound)
                 intern = self.intern
-                rk = intern.setdefault(("N", r.value, None), len(intern))
+                k = intern.setdefault(tag, len(intern))
+                self.leaf_keys[syms] = (word, t, n.value.id if t is _Attr else None, k)
+                return k
+            if t is _Name:
+                tag = ("n", n.id)
             else:
-                rk = self._k(r)
-            tag = ("b", n.op, lk, rk)
-        elif t is ir.Num:
+                tag = ("a", n.attr, self._k(n.value))
+        elif t is _Num:
             tag = ("N", n.value, (n.unit.terms, n.unit.scale) if n.unit else None)
-        elif t is ir.Name:
-            tag = ("n", n.id)
-        elif t is ir.Call:
+        elif t is _Call:
             args = n.args
             if len(args) == 1:  # sqrt(x): no list of one
                 tag = ("c", n.func, self._k(args[0]))
             else:
                 tag = ("c", n.func, *[self._k(c) for c in args])
-        elif t is ir.Unary:
+        elif t is _Unary:
             tag = ("u", n.op, self._k(n.operand))
-        elif t is ir.Attr:
-            tag = ("a", n.attr, self._k(n.value))
         else:
             kids = [self._k(c) for c in expr_children(n)]
-            if t is ir.Diff:
+            if t is _Diff:
                 tag = ("d", n.op, n.axis, *kids)
             elif t is ir.Reduction:
                 tag = ("r", n.op, n.var, n.set, *kids)
@@ -846,13 +868,34 @@ class _Operators:
         is no literal."""
         return self._repeat_key(n, is_call, ni.key, None if ni.__class__ is _LazyInfo else ni.reads)
 
-    def _repeat_key(self, n, is_call: bool, structural_key: int, reads) -> bool:
-        """_repeat of a value of this structural key; ``reads`` None: found when a
-        lookup needs them (a summarised node)."""
-        key = ("val", structural_key)
-        first = self._lookup(key)
-        if first is None:
-            self._add(key, n, reads)
+    def _repeat_key(self, n, is_call: bool, structural_key, reads) -> bool:
+        """_repeat of a value of this structural key (None: computed when needed);
+        ``reads`` None: found when a lookup needs them (a summarised node).
+
+        The available values are kept as the table structural key -> latest entry (a
+        lookup finds that entry if still valid; a miss adds one; a scope's end removes
+        the keys added in it), split by _bucket, which equal keys share: most values are
+        alone in their bucket, and their key is never computed."""
+        bucket = _bucket(n, is_call)
+        st = self.buckets.get(bucket)
+        if st is None:
+            e = _Entry(n, reads, self.clock)
+            e.skey, e.bucket = structural_key, bucket
+            self.buckets[bucket] = e
+            self.scopes[-1].append(e)
+            return False
+        if structural_key is None:
+            structural_key = self._key(n)
+        if st.__class__ is _Entry:  # a second value in the bucket: keys from now on
+            if st.skey is None:
+                st.skey = self._key(st.node)
+            st = self.buckets[bucket] = {st.skey: st}
+        first = st.get(structural_key)
+        if first is None or not self._valid(first):
+            e = _Entry(n, reads, self.clock)
+            e.skey, e.bucket = structural_key, bucket
+            st[structural_key] = e
+            self.scopes[-1].append(e)
             return False
         g = first.group
         if g is None:
@@ -969,6 +1012,39 @@ class _Operators:
 
 
 _Call, _BinOp, _Diff, _Let = ir.Call, ir.BinOp, ir.Diff, ir.Let
+_Name, _Attr, _Num, _Unary = ir.Name, ir.Attr, ir.Num, ir.Unary
+
+
+def _bucket(n, is_call: bool) -> tuple:
+    """A coarse key of a call (``is_call``) or a power that structurally equal ones share:
+    the function (or ^) and the leftmost leaf of the operands (a name's or property's
+    word, a number's value), found by following the first operand down."""
+    if is_call:
+        head = n.func
+        if not n.args:
+            return (True, head, None)
+        x = n.args[0]
+    else:
+        head = "^"
+        x = n.left
+    while True:
+        c = x.__class__
+        if c is _BinOp:
+            x = x.left
+        elif c is _Name:
+            return (is_call, head, x.id)
+        elif c is _Attr:
+            return (is_call, head, x.attr)
+        elif c is _Num:
+            return (is_call, head, x.value)
+        elif c is _Unary:
+            x = x.operand
+        elif c is _Call:
+            if not x.args:
+                return (is_call, head, x.func)
+            x = x.args[0]
+        else:
+            return (is_call, head, c)
 
 
 def _shallow(x: ir.Node) -> tuple:

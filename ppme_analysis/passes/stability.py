@@ -466,12 +466,14 @@ def _neighbour_loops(program: ir.Program) -> list[_Loop]:
         while stack:
             node, outer = stack.pop()
             for c in _sub_statements(node):
+                if type(c) in _SIMPLE:
+                    continue  # (most statements: holds no loop)
                 if isinstance(c, ir.Foreach) and c.neighbours_of:
                     out.append(_Loop(outer, c, program))
                     stack.append((c, outer))
                 elif isinstance(c, ir.Foreach):
                     stack.append((c, c))
-                elif type(c) not in _SIMPLE and isinstance(c, (ir.Stmt, ir.Decl)):
+                elif isinstance(c, (ir.Stmt, ir.Decl)):
                     stack.append((c, outer))
     return out
 
@@ -514,7 +516,7 @@ class Stability(Pass):
         except Exception:  # noqa: BLE001 - never crash on a half-written program
             return
         facts["dt"] = sc.dt
-        _SOURCE_LINES.set(ctx.source.splitlines())
+        _SOURCE_LINES.set(_Lines(ctx.source))
         run = _Checker(ctx, sc, facts["limits"])
         loops = program.of(ir.Timeloop)
         if loops and sc.dt is not None and sc.dt <= 0:
@@ -1096,7 +1098,27 @@ def _interaction_ranges(lp: _Loop, sc: Scene):
 
 # The lines of the file being checked, for quoting expressions as written (a context
 # variable, so that two checks running in one process never see each other's text).
-_SOURCE_LINES: contextvars.ContextVar[list[str]] = contextvars.ContextVar("stability_source", default=[])
+_SOURCE_LINES: contextvars.ContextVar = contextvars.ContextVar("stability_source", default=[])
+
+
+class _Lines:
+    """``source.splitlines()``, split when first asked for (most checks quote nothing)."""
+
+    __slots__ = ("source", "lines")
+
+    def __init__(self, source: str):
+        self.source, self.lines = source, None
+
+    def _split(self) -> list[str]:
+        if self.lines is None:
+            self.lines = self.source.splitlines()
+        return self.lines
+
+    def __len__(self) -> int:
+        return len(self._split())
+
+    def __getitem__(self, i):
+        return self._split()[i]
 
 
 def _src(e: ir.Expr) -> str:
