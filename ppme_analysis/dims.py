@@ -48,8 +48,11 @@ class Dim:
     """An interned dimension with an SI scale factor (1 for every dimension of an expression)."""
 
     # _mul/_div: this Dim's memo of products and quotients, keyed by the other Dim (no
-    # key tuple to build on each of the inference's many products)
-    __slots__ = ("exps", "scale", "_mul", "_div", "__weakref__")
+    # key tuple to build on each of the inference's many products); _pow: of its integer
+    # powers, keyed by the int. The units pass reads them directly in its hot loop
+    # (``d._mul.get(other)``, falling back to the operator when absent): a dict look-up
+    # costs less than the operator's call of a Python-level method.
+    __slots__ = ("exps", "scale", "_mul", "_div", "_pow", "__weakref__")
     _interned: dict = {}
 
     exps: tuple[Fraction, ...]
@@ -73,6 +76,7 @@ class Dim:
             object.__setattr__(d, "scale", scale)
             object.__setattr__(d, "_mul", {})
             object.__setattr__(d, "_div", {})
+            object.__setattr__(d, "_pow", {})
             cls._interned[key] = d
         return d
 
@@ -127,14 +131,30 @@ class Dim:
         return r
 
     def __pow__(self, n) -> "Dim":
-        # an int n hashes fast; a Fraction's own hash is Python code, so it is keyed by its
-        # numerator and denominator (the result is the same interned Dim either way)
+        # an int n: this Dim's own memo; a Fraction's own hash is Python code, so it is
+        # keyed by its numerator and denominator (the result is the same interned Dim
+        # either way)
+        if n.__class__ is int:
+            r = self._pow.get(n)
+            if r is None:
+                f = _frac(n)
+                r = self._pow[n] = Dim(tuple(a * f for a in self.exps), _scale_pow(self.scale, f))
+            return r
         key = (self, n) if n.__class__ is not Fraction else (self, n.numerator, n.denominator)
         r = _POW.get(key)
         if r is None:
             f = _frac(n)
             r = Dim(tuple(a * f for a in self.exps), _scale_pow(self.scale, f))
             _POW[key] = r
+        return r
+
+    def root(self, k: int) -> "Dim":
+        """``self ** Fraction(1, k)`` (sqrt, cbrt), memoised by the int k: a Fraction
+        exponent costs two Python-level property reads per power to make its key."""
+        key = (self, k)
+        r = _ROOT.get(key)
+        if r is None:
+            r = _ROOT[key] = self ** Fraction(1, k)
         return r
 
     def inverse(self) -> "Dim":
@@ -199,6 +219,7 @@ def _number(x: float) -> str:
 
 
 _POW: dict = {}
+_ROOT: dict = {}
 _STR: dict = {}
 
 DIMENSIONLESS = Dim()

@@ -83,6 +83,9 @@ class UnitDB:
         self.path = path or cache_path()
         self.persistent = persistent
         self._entries: dict[str, object] = {}  # name -> [scale, exps] | {"error": msg}
+        # name -> its Dim, decoded once per process: decoding an entry (seven Fractions
+        # read from strings, then interned) costs more than the rest of a look-up
+        self._dims: dict[str, Dim] = {}
         self._new: dict[str, object] = {}
         self._registry = None
         self._version: str | None = None
@@ -154,6 +157,12 @@ class UnitDB:
     # ------------------------------------------------------------------ look-up
 
     def lookup(self, name: str) -> Dim:
+        d = self._dims.get(name)
+        if d is None:
+            d = self._dims[name] = self._decode(name)  # (an unusable name raises: not kept)
+        return d
+
+    def _decode(self, name: str) -> Dim:
         entry = _builtin_entry(name)
         if entry is None:
             if not self._loaded:

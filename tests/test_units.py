@@ -675,3 +675,40 @@ def test_integer_powers_have_the_unit_of_the_repeated_product():
     assert {k: lets[k].ann["dim"] for k in want} == want
     assert {k: lets[k].value.ann["dim"] for k in want} == want
     assert [d for d in ctx.diagnostics if d.code.startswith("U")] == []
+
+
+def test_nested_mismatches_are_each_reported():
+    # The walk records a sum or an if-expression only when its check can fail (after its
+    # terms are known, in the place it would have had): nested ones that both fail must
+    # both be reported, each against its own majority (the first term on a tie).
+    src = loop("let w = (R if p.E > 0 [J] else dt) if p.E > 1 [J] else m",
+               "let s = R + sqrt(dt + m) + dt")
+    diags = units_diags(src)
+    w, s = line(src, "let w"), line(src, "let s")
+    assert [(d.code, d.span.line, d.span.col, d.message) for d in diags] == [
+        ("U001", w, 40, "dt is [s] but R is [m]"),  # the inner if
+        ("U001", w, 64, "m is [kg] but (R if p.E > 0 [J] else dt) is [m]"),
+        ("U001", s, 21, "sqrt(dt + m) is [s^(1/2)] but R is [m]"),  # the outer sum
+        ("U001", s, 31, "m is [kg] but dt is [s]"),  # the sum inside sqrt
+        ("U001", s, 36, "dt is [s] but R is [m]"),
+    ]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.fractions(min_value=-3, max_value=3, max_denominator=4), min_size=7, max_size=7),
+       st.sampled_from([1.0, 4.0, 1e-3]), st.integers(min_value=-3, max_value=3))
+def test_int_powers_and_roots_are_the_fraction_powers(exps, scale, n):
+    # Dim keeps its own memo of int powers and of roots; each must be the interned Dim
+    # that the general Fraction power gives (exponents times n, scale to the power n)
+    d = Dim(tuple(exps), scale)
+    assert d ** n is d ** Fraction(n)
+    assert d ** n is Dim(tuple(e * n for e in exps), scale ** n if scale != 1.0 else 1.0)
+    assert d.root(2) is d ** Fraction(1, 2) and d.root(3) is d ** Fraction(1, 3)
+    assert d.root(2).exps == tuple(e / 2 for e in exps)
+
+
+def test_lookup_keeps_answers_but_not_errors(fresh_db):
+    assert fresh_db.lookup("mm") is fresh_db.lookup("mm") is Dim({"m": 1}, 1e-3)
+    for _ in range(2):  # an unusable name raises on every look-up, not only the first
+        with pytest.raises(unitdb.UnitError, match="unknown unit 'zorkmid'"):
+            fresh_db.lookup("zorkmid")

@@ -445,13 +445,15 @@ class Check:
 class _Expect:
     """What a statement-level expression must be: its leaves are checked one by one."""
 
-    __slots__ = ("term", "label", "code", "args")
+    __slots__ = ("term", "label", "code", "args", "label_node")
 
-    def __init__(self, term, label, code, args=None):
+    def __init__(self, term, label, code, args=None, label_node=None):
         self.term = term
-        self.label = label
+        self.label = label  # the text of the target, or None to print label_node
         self.code = code
         self.args = args or {}
+        # (a node's text is only needed when a check fails: most assignments pass)
+        self.label_node = label_node
 
 
 # --------------------------------------------------------------------------- source text
@@ -613,6 +615,8 @@ _COMPONENTS = ("x", "y", "z")
 _Name, _Num, _BinOp, _Unary, _IfExp, _Reduction, _Attr, _Call = (
     ir.Name, ir.Num, ir.BinOp, ir.Unary, ir.IfExp, ir.Reduction, ir.Attr, ir.Call)
 _Let = ir.Let
+_SUM_OPS = frozenset(("+", "-"))  # (one set look-up is cheaper than two comparisons)
+_PRODUCT_OPS = frozenset(("*", "·", "×"))
 _MAX_RECURSION = 200  # deeper subtrees are evaluated by _Inference._walk
 
 
@@ -634,6 +638,10 @@ class UnitsPass(Pass):
             inf.run(program)
         except RecursionError:
             # statements nested beyond Python's stack: the parser reports the nesting
+            if not inf.reporting:
+                # the lets' dims are a result of _report (_let writes them early): none
+                for s in inf.let_nodes:
+                    s.ann.pop("dim", None)
             ctx.facts.setdefault("units", {})
         finally:
             try:
@@ -671,6 +679,11 @@ class _Inference:
         self.nlists: dict[str, ir.Neighbours] = {}
         self.lets: dict[int, object] = {}  # id(Let) -> term of the local
         self.let_nodes: list[ir.Let] = []
+        # {(name, line, col): Dim or None} of every let (facts["units"]["locals"]), and the
+        # (let, key) pairs whose term is not a Dim until solved
+        self.local_dims: dict = {}
+        self.open_lets: list = []
+        self.reporting = False  # whether _report has begun
         self.outputs: dict[str, dict[str, object]] = {}
         self.sets: dict[str, ir.ParticleSet] = {}
         self.time: Dim = TIME
@@ -683,9 +696,8 @@ class _Inference:
         self._udims: dict[int, Dim | None] = {}
         self._unit_nodes: list = []  # keeps the ids of _udims alive
         self._lists: tuple = ([], [], [])  # what _eval collects while it walks (see there)
-        self._mixed = False  # whether the sum being evaluated met two units (see _ev)
+        self._mixes = 0  # how many + and - met two units or an unknown (see _ev)
         self._propcache: dict[int, object] = {}  # id(property Symbol) -> term of p.U
-        self._local_dims_found: dict | None = None
 
     # ------------------------------------------------------------------ entry
 
@@ -995,19 +1007,34 @@ class _Inference:
         without a declared type (most statements) inline: what _let does for it."""
         lets = self.lets
         let_nodes = self.let_nodes
+        local_dims = self.local_dims
         scope = self.local_scopes[-1]  # (nested blocks push and pop their own)
         symcache = self._symcache
+        ev = self._ev
+        sums, ifs, direct = self._lists  # (empty between statements: see _eval)
         for s in body:
-            if s.__class__ is _Let and s.type is None and s.value is not None:
-                term = self._eval(s.value)
+            if type(s) is _Let and s.type is None and s.value is not None:
+                term = ev(s.value, None, False, 0)  # _eval(s.value), inline
+                if sums or ifs or direct:
+                    self._finish_checks(sums, ifs, direct)
+                    sums.clear()
+                    ifs.clear()
+                    direct.clear()
                 if term is ANY:  # let x = 0: what x later meets says its unit
                     term = self._new_var("local", s.name, s, DIMENSIONLESS, report=False)
                     self._set_term(s.value, term)
                 lets[id(s)] = term
                 let_nodes.append(s)
+                sp = s.span
+                key = (s.name, sp.line, sp.col)
+                local_dims[key] = term  # (see _let)
+                if type(term) is Dim:
+                    s.ann["dim"] = term
+                else:
+                    self.open_lets.append((s, key))
                 scope[s.name] = term
                 sym = s.ann.get("symbol")
-                if sym is not None and getattr(sym, "node", None) is s and sym.kind == "local":
+                if sym is not None and sym.kind == "local" and sym.node is s:
                     symcache[id(sym)] = term  # what every later read of the local gets
             else:
                 self._stmt(s)
@@ -1089,6 +1116,16 @@ class _Inference:
             term = ERR
         self.lets[id(s)] = term
         self.let_nodes.append(s)
+        # The let's dim and its entry in facts["units"]["locals"] are written now, while
+        # the node is at hand (a Dim is final); another term is a placeholder that keeps
+        # the let's place in the dict, substituted by _report after solving.
+        sp = s.span
+        key = (s.name, sp.line, sp.col)
+        self.local_dims[key] = term
+        if term.__class__ is Dim:
+            s.ann["dim"] = term
+        else:
+            self.open_lets.append((s, key))
         self.local_scopes[-1][s.name] = term
         sym = s.ann.get("symbol")
         if sym is not None and getattr(sym, "node", None) is s and sym.kind == "local":
@@ -1106,7 +1143,7 @@ class _Inference:
             self._expect(s.value, DIMENSIONLESS, "the factor", "U011",
                          {"what": f"the factor of {self._target_label(s.target)} {s.op}"})
             return
-        self._expect(s.value, target, self._target_label(s.target), "U002")
+        self._expect(s.value, target, None, "U002", label_node=s.target)  # (_target_label)
 
     def _equation(self, s: ir.Equation) -> None:
         target = ERR
@@ -1121,8 +1158,8 @@ class _Inference:
 
     # ------------------------------------------------------------------ expressions
 
-    def _expect(self, e: ir.Expr, term, label: str, code: str, args=None) -> None:
-        self._eval(e, _Expect(term, label, code, args))
+    def _expect(self, e: ir.Expr, term, label: str | None, code: str, args=None, label_node=None) -> None:
+        self._eval(e, _Expect(term, label, code, args, label_node))
 
     def _eval(self, root: ir.Expr, expect: _Expect | None = None):
         """The term of every node of ``root`` (post-order), and the checks of its sums and
@@ -1156,148 +1193,184 @@ class _Inference:
         ``_walk``, visiting and recording in the same order. Leaves (names, numbers, p.U)
         are evaluated inline in their parent's loop: most nodes are leaves, and a call
         for each would cost more than its term. The parser bounds the depth; a deeper
-        hand-built subtree goes to ``_walk``."""
-        c = node.__class__
-        if c is _Name or c is _Num:  # a leaf at the top of a statement's expression
+        hand-built subtree goes to ``_walk``.
+
+        ``exp`` is only ever given outside sums (a term of a sum is checked as part of
+        the sum). The entries for _finish_checks are only made where a check could fail
+        or constrain an unknown (most expressions are unit-consistent and leave none): a
+        sum or an if-expression notes where its entry goes (pre-order, the order
+        _finish_checks reads) and inserts it there after its children only when needed;
+        a direct check (the node's term against ``exp``) is appended once the term is
+        known (such nodes never nest, so the order is the same). A branch that hands
+        ``exp`` on (a sum, a sign, an if-expression) clears it, so that the node itself
+        gets no direct check."""
+        c = type(node)
+        if c is _BinOp:  # the usual node: first
+            if depth > _MAX_RECURSION:
+                return self._deep(node, exp, in_sum)
+            op = node.op
+            if op in _SUM_OPS:
+                if not in_sum:
+                    # A sum: _finish_checks compares its terms (_sum_leaves). self._mixes
+                    # counts the + and - that met two different units (or an unknown);
+                    # when none of this sum's did, every term has the sum's unit and the
+                    # check could only pass: no entry.
+                    sum_index = len(self._lists[0])
+                    mixes = self._mixes
+                    sum_exp = exp
+                    exp = None
+                kid_in_sum = True
+            else:
+                kid_in_sum = False
+            kids = (node.left, node.right)
+        elif c is _Name or c is _Num:  # a leaf at the top of a statement's expression
             r = self._leaf(node)
-            if exp is not None and not in_sum:
+            if exp is not None and (r is not exp.term or type(r) is not Dim):
                 self._lists[2].append((node, exp))
             return r
-        if depth > _MAX_RECURSION:
-            if in_sum:
-                self._mixed = True  # _walk does not track it: the sum is checked in full
-            return self._walk(node, exp, in_sum, *self._lists)
-        kid_in_sum = False
-        sum_root = False
-        if c is _BinOp:
-            op = node.op
-            if op == "+" or op == "-":
-                if not in_sum:
-                    # A sum: _finish_checks compares its terms (_sum_leaves). While its
-                    # terms are evaluated, self._mixed records whether any + or - of it
-                    # met two different units; when none did, every term has the sum's
-                    # unit and the entry is dropped here (it could only pass).
-                    sum_root = True
-                    sums = self._lists[0]
-                    sum_index = len(sums)
-                    sums.append((node, exp))
-                    outer_mixed = self._mixed
-                    self._mixed = False
-                kid_in_sum = True
-            elif exp is not None and not in_sum:
-                self._lists[2].append((node, exp))
-            kids = (node.left, node.right)
+        elif depth > _MAX_RECURSION:
+            return self._deep(node, exp, in_sum)
         elif c is _Unary and (node.op == "-" or node.op == "+"):
-            kids = None
-            r = self._ev(node.operand, exp, in_sum, depth + 1)
-        elif c is _IfExp:
-            kids = None
-            if in_sum:
-                exp = None  # a term of a sum: checked as a whole against the sum
             if exp is None:
-                self._lists[1].append(node)
-            self._ev(node.cond, None, False, depth + 1)
-            self._ev(node.then, exp, False, depth + 1)
-            self._ev(node.orelse, exp, False, depth + 1)
-            r = self._rule(node)
-        else:
-            if exp is not None and not in_sum:
-                self._lists[2].append((node, exp))
-            if c is _Attr and (sym := node.ann.get("symbol")) is not None and sym.kind == "property":
+                # the operand in the loop below (a leaf inline): it has the sign's unit
+                kids = (node.operand,)
+                kid_in_sum = in_sum
+            else:  # the expectation passes to the operand
                 kids = None
-                r = self._property_term(node, sym)  # p.U: the property's unit, p is not a quantity
+                r = self._ev(node.operand, exp, False, depth + 1)
+                exp = None
+        elif c is _IfExp:
+            kid_in_sum = False
+            if exp is None:  # the branches must agree
+                if_index = len(self._lists[1])
+                kids = (node.cond, node.then, node.orelse)
+            else:  # each branch against the expectation
+                kids = None
+                self._ev(node.cond, None, False, depth + 1)
+                self._ev(node.then, exp, False, depth + 1)
+                self._ev(node.orelse, exp, False, depth + 1)
+                r = self._rule(node)
+                exp = None
+        elif c is _Attr and (sym := node.ann.get("symbol")) is not None and sym.kind == "property":
+            kids = None
+            r = self._property_term(node, sym)  # p.U: the property's unit, p is not a quantity
+        else:
+            kid_in_sum = False
+            if c is _Reduction:
+                self.particle_vars.append({node.var: (node.set,)})
+            if c is _Call and node.func != "removed":  # _kids of the usual call, inline
+                kids = node.args
             else:
-                if c is _Reduction:
-                    self.particle_vars.append({node.var: (node.set,)})
-                if c is _Call and node.func != "removed":  # _kids of the usual call, inline
-                    kids = node.args
-                else:
-                    kids = self._kids(node)
+                kids = self._kids(node)
         if kids is not None:
-            terms = self.terms
             symcache = self._symcache
-            propcache = self._propcache
-            a = b = None  # the terms of the last two children (left and right of a BinOp)
+            b = None  # a, b: the terms of the last two children (left and right of a BinOp)
             for k in kids:
-                kc = k.__class__
+                kc = type(k)
                 if kc is _Name:
-                    sym = k.ann.get("symbol")
-                    r = symcache.get(id(sym)) if sym is not None else None
+                    # (id(None) is no key: a name without a symbol misses too)
+                    r = symcache.get(id(sym := k.ann.get("symbol")))
                     if r is None:
                         r = self._name_term(k, sym)
                 elif kc is _Num and k.unit is None:
-                    r = ANY if k.value == 0 else DIMENSIONLESS
+                    if k.value != 0:  # a bare number: dimensionless, written here
+                        k.ann["dim"] = DIMENSIONLESS
+                        a = b
+                        b = DIMENSIONLESS
+                        continue
+                    r = ANY
                 elif kc is _Attr and (sym := k.ann.get("symbol")) is not None and sym.kind == "property":
                     # _property_term's cached p.U inline (most property reads)
                     base = k.value
                     r = None
-                    if k.attr == sym.name and base.__class__ is _Name:
+                    if k.attr == sym.name and type(base) is _Name:
                         bsym = base.ann.get("symbol")
                         if bsym is not None and bsym.kind == "particle-var":
-                            r = propcache.get(id(sym))
+                            r = self._propcache.get(id(sym))
                     if r is None:
                         r = self._property_term(k, sym)
                 else:
-                    b, a = self._ev(k, None, kid_in_sum, depth + 1), b
+                    a = b
+                    b = self._ev(k, None, kid_in_sum, depth + 1)
                     continue
-                if r.__class__ is Dim:
+                if type(r) is Dim:
                     k.ann["dim"] = r
                 else:
-                    terms[id(k)] = r  # (ids are stable: the program keeps every node alive)
+                    self.terms[id(k)] = r  # (ids are stable: the program keeps every node alive)
                     self.pending_nodes.append(k)
-                b, a = r, b
+                a = b
+                b = r
             if c is _BinOp:
-                op = node.op
                 if kid_in_sum:  # + or -
-                    if a.__class__ is Dim and b.__class__ is Dim:
+                    if type(a) is Dim and type(b) is Dim:
                         r = a  # (the sum check compares the terms)
                         if a is not b:
-                            self._mixed = True
+                            self._mixes += 1
                     else:
                         r = self._binop(node, a, b)
-                        self._mixed = True
-                    if sum_root:
-                        if not self._mixed and (exp is None or (r is exp.term and r.__class__ is Dim)):
-                            # dropped; when it is the last entry, it goes (so that an
-                            # expression whose checks all pass leaves the lists empty)
-                            if sum_index == len(sums) - 1:
-                                sums.pop()
-                            else:
-                                sums[sum_index] = None
-                        self._mixed = outer_mixed
-                elif a.__class__ is Dim and b.__class__ is Dim:
-                    if op == "*" or op == "·" or op == "×":
-                        r = a * b
+                        self._mixes += 1
+                    if not in_sum and (self._mixes != mixes or (
+                            sum_exp is not None and (r is not sum_exp.term or type(r) is not Dim))):
+                        self._lists[0].insert(sum_index, (node, sum_exp))
+                elif type(a) is Dim and type(b) is Dim:
+                    # (the Dims' memo tables first: see dims.Dim)
+                    if op in _PRODUCT_OPS:
+                        r = a._mul.get(b)
+                        if r is None:
+                            r = a * b
                     elif op == "/":
-                        r = a / b
-                    elif (op == "^" and b is DIMENSIONLESS and (e := node.right).__class__ is _Num
-                            and e.unit is None and e.value.__class__ is int):
-                        r = a ** e.value  # x², x^3: what _power gives for an integer literal
+                        r = a._div.get(b)
+                        if r is None:
+                            r = a / b
+                    elif (op == "^" and b is DIMENSIONLESS and type(e := node.right) is _Num
+                            and e.unit is None and type(e.value) is int):
+                        # x², x^3: what _power gives for an integer literal
+                        r = a._pow.get(e.value)
+                        if r is None:
+                            r = a ** e.value
                     else:
                         r = self._binop(node, a, b)
                 else:
                     r = self._binop(node, a, b)
+            elif c is _Unary:  # - or +: the operand's term (b), what _rule gives
+                r = b
+            elif c is _IfExp:  # a, b: the terms of the branches
+                r = b if a is ANY else a
+                if a is not b or type(a) is not Dim:
+                    self._lists[1].insert(if_index, node)
+            elif c is _Call and kids is node.args:
+                # the arguments' terms are the last ones of the loop (no _t per argument)
+                n_args = len(kids)
+                r = self._call(node, (b,) if n_args == 1 else (a, b) if n_args == 2 else None)
             else:
                 r = self._rule(node)
                 if c is _Reduction:
                     self.particle_vars.pop()
-        if r.__class__ is Dim:
+        if type(r) is Dim:
             node.ann["dim"] = r
         else:
             self.terms[id(node)] = r
             self.pending_nodes.append(node)
+        if exp is not None and (r is not exp.term or type(r) is not Dim):
+            self._lists[2].append((node, exp))
         return r
+
+    def _deep(self, node, exp, in_sum: bool):
+        """A subtree deeper than _MAX_RECURSION: _walk evaluates it."""
+        if in_sum:
+            self._mixes += 1  # _walk does not track it: the sum is checked in full
+        return self._walk(node, exp, in_sum, *self._lists)
 
     def _leaf(self, node):
         """The term of a name or a number, recorded."""
-        if node.__class__ is _Name:
+        if type(node) is _Name:
             sym = node.ann.get("symbol")
             r = self._symcache.get(id(sym)) if sym is not None else None
             if r is None:
                 r = self._name_term(node, sym)
         else:
             r = (ANY if node.value == 0 else DIMENSIONLESS) if node.unit is None else self._rule(node)
-        if r.__class__ is Dim:
+        if type(r) is Dim:
             node.ann["dim"] = r
         else:
             self.terms[id(node)] = r
@@ -1424,17 +1497,15 @@ class _Inference:
             return
         tget = self._t
         checks = self.checks
-        for entry in sums:
-            if entry is None:
-                continue  # a sum whose terms all have its unit (see _ev)
-            node, exp = entry
+        for node, exp in sums:
             leaves = _sum_leaves(node)
             if exp is not None:
                 want = exp.term
                 for leaf in leaves:
                     t = tget(leaf)
                     if t is not want or t.__class__ is not Dim:
-                        checks.append(Check(exp.code, leaf, t, want, b_label=exp.label, args=exp.args))
+                        checks.append(Check(exp.code, leaf, t, want, b_label=exp.label,
+                                            b_node=exp.label_node, args=exp.args))
             elif not _same_dim(leaves, tget):
                 checks.append(Check("U001", leaves, None, None))
         for node in ifs:
@@ -1444,7 +1515,8 @@ class _Inference:
         for node, exp in direct:
             t = tget(node)
             if t is not exp.term or t.__class__ is not Dim:
-                checks.append(Check(exp.code, node, t, exp.term, b_label=exp.label, args=exp.args))
+                checks.append(Check(exp.code, node, t, exp.term, b_label=exp.label,
+                                    b_node=exp.label_node, args=exp.args))
 
     def _kids(self, n) -> tuple:
         c = n.__class__
@@ -1626,6 +1698,16 @@ class _Inference:
         if op == "^":
             return self._power(n, n.left, n.right, a, b)
         if op in ir.COMPARE_OPS:
+            if b is ANY and a.__class__ is Dim and isinstance(n.right, ir.Num):
+                # ``x > 0``: the 0 has x's unit. The check would only carry that to
+                # _report (it can neither fail nor constrain an unknown): done now.
+                zero = n.right
+                if self.terms.pop(id(zero), None) is not None:
+                    pending = self.pending_nodes
+                    if pending and pending[-1] is zero:
+                        pending.pop()  # (else _report's loop rewrites the same Dim)
+                zero.ann["dim"] = a
+                return DIMENSIONLESS
             if a is not b or a.__class__ is not Dim:
                 self.checks.append(Check("U001", n.right, b, a, b_node=n.left))
             return DIMENSIONLESS
@@ -1690,8 +1772,10 @@ class _Inference:
                     return self._constant(p.value, depth + 1)
         return None
 
-    def _call(self, n: ir.Call):
-        args = [self._t(a) for a in n.args]
+    def _call(self, n: ir.Call, args=None):
+        """``args``: the terms of ``n.args`` when the caller has them."""
+        if args is None:
+            args = [self._t(a) for a in n.args]
         func = n.func
         ext = self.externs.get(func)
         if ext is not None:
@@ -1713,8 +1797,15 @@ class _Inference:
         if rule == "root2" or rule == "root3":
             if not args:
                 return ERR
-            return t_pow(args[0], _HALF if rule == "root2" else _THIRD)
+            a = args[0]
+            if a.__class__ is Dim:
+                return a.root(2 if rule == "root2" else 3)
+            return t_pow(a, _HALF if rule == "root2" else _THIRD)
         if rule == "same" or rule == "same->1":
+            a = args[0] if args else None
+            if a.__class__ is Dim and args.count(a) == len(args):
+                # the usual case, one Dim throughout: what the loop below gives, no check
+                return a if rule == "same" else DIMENSIONLESS
             first = None
             zeros = []
             for a, node in zip(args, n.args):
@@ -1895,6 +1986,7 @@ class _Inference:
     # ------------------------------------------------------------------ results
 
     def _report(self, program: ir.Program) -> None:
+        self.reporting = True
         ctx = self.ctx
         subst = self._subst
         # dims on every evaluated expression
@@ -1923,14 +2015,26 @@ class _Inference:
                 continue
             self._report_check(ch, da, db)
         lets = self.lets
-        local_dims = self._local_dims_found = {}  # facts["units"]["locals"] (_local_dims)
-        for s in self.let_nodes:
-            t = lets.get(id(s), ERR)
-            d = t if t.__class__ is Dim else subst(t)
-            if d is not None:
-                s.ann["dim"] = d
-            sp = s.span
-            local_dims[(s.name, sp.line, sp.col)] = d
+        local_dims = self.local_dims  # facts["units"]["locals"], filled by _let and _body
+        if len(lets) == len(self.let_nodes):  # every let evaluated once (a parsed program)
+            for s, key in self.open_lets:  # those whose term was not a Dim yet
+                t = lets[id(s)]
+                d = subst(t)
+                if d is not None:
+                    s.ann["dim"] = d
+                if local_dims[key] is t:  # (else a later let at the same place wrote it)
+                    local_dims[key] = d
+        else:  # a statement evaluated twice (a hand-built IR that shares it): from scratch
+            local_dims.clear()
+            for s in self.let_nodes:
+                t = lets.get(id(s), ERR)
+                d = t if t.__class__ is Dim else subst(t)
+                if d is not None:
+                    s.ann["dim"] = d
+                else:
+                    s.ann.pop("dim", None)
+                sp = s.span
+                local_dims[(s.name, sp.line, sp.col)] = d
         # unknowns: inferred (info, with a fix) or undetermined (warning)
         for v in self.vars:
             if not v.report:
@@ -2112,19 +2216,6 @@ class _Inference:
 
     # ------------------------------------------------------------------ facts
 
-    def _local_dims(self) -> dict:
-        """{(name, line, col): Dim or None} of every let."""
-        if self._local_dims_found is not None:
-            return self._local_dims_found  # made by _report's walk over the lets
-        out = {}
-        lets = self.lets
-        subst = self._subst
-        for l in self.let_nodes:
-            t = lets.get(id(l), ERR)
-            sp = l.span
-            out[(l.name, sp.line, sp.col)] = t if t.__class__ is Dim else subst(t)
-        return out
-
     def _facts(self, program: ir.Program) -> dict:
         s = self._subst
         props: dict[str, dict[str, Dim | None]] = {}
@@ -2141,7 +2232,7 @@ class _Inference:
             "params": {n: s(t) for n, t in self.params.items()},
             "properties": props,
             "contacts": {n: s(t) for n, t in self.contacts.items()},
-            "locals": self._local_dims(),
+            "locals": self.local_dims,
             "domains": {n: s(t) for n, t in self.domain_len.items()},
             "time": self.time,
             "outputs": {to: {c: s(t) for c, (t, _) in cols.items()} for to, cols in self.outputs.items()},
