@@ -1,20 +1,22 @@
 """How fast ppme-lint is (issue 2, "Speed"; a script, not a timed test).
 
-    python bench/lint_speed.py [--runs 10] [--lines 10000]
+    python bench/lint_speed.py [--runs 10] [--lines 10000] [--repeat 5]
 
 Prints
   1. cold wall time of ``ppme-lint examples/dem_avalanche.ppme`` including interpreter
      start-up: median (and min/max) of ``--runs`` fresh processes; target <= 0.3 s (with
      compiled bytecode, as installed; also shown without it);
   2. lines per second on a generated ``--lines``-line program: in one process after
-     start-up (the passes' own speed), and cold (one fresh ``ppme-lint`` process, start-up
-     included); target >= 20,000 lines/s.
+     start-up (the passes' own speed; the first run and the best of ``--repeat``, with
+     ppme-lint's own collector setting and, for information, Python's default), and
+     cold (one fresh ``ppme-lint`` process, start-up included); target >= 20,000 lines/s.
 The generated program is a valid scene, so the whole lint path runs over every line.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import resource
 import shutil
@@ -108,6 +110,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--lines", type=int, default=10_000)
+    ap.add_argument("--repeat", type=int, default=5, help="in-process runs of the generated program")
     args = ap.parse_args(argv)
     cmd = ppme_lint()
 
@@ -148,15 +151,35 @@ def measure(args, cmd, with_pyc, no_pyc) -> int:
 
     settings = lint.settings_for(str(ROOT / "generated.ppme"))
     lint.lint_source(EXAMPLE.read_bytes(), str(EXAMPLE), settings)  # imports and caches
-    t0, c0 = time.perf_counter(), time.process_time()
-    result = lint.lint_source(source.encode("utf-8"), "generated.ppme", settings)
-    elapsed = time.perf_counter() - t0
-    cpu = time.process_time() - c0
-    rate = n_lines / elapsed
-    print(f"generated program: {n_lines} lines, {len(result.diagnostics)} findings"
-          + (f" (first: {result.diagnostics[0].code} {result.diagnostics[0].message[:80]})" if result.diagnostics else ""))
-    print(f"  in process: {elapsed:.3f} s = {rate:,.0f} lines/s (CPU {cpu:.3f} s = {n_lines / cpu:,.0f} "
-          f"lines/s); target >= {TARGET_LINES_PER_S:,}: {'ok' if rate >= TARGET_LINES_PER_S else 'MISSED'}")
+    # The first run is what one `ppme-lint` call on the file costs; the best of a few is
+    # the passes' own speed with less of this shared machine's noise in it (as timeit
+    # reports the minimum). Timed with the command's own collector setting (one_shot_gc),
+    # and for information with Python's default (a library caller, the language server).
+    # The verdict is on the first run as the command does it.
+    print(f"generated program: {n_lines} lines")
+    default_threshold = gc.get_threshold()
+    for label, setting in (("as ppme-lint runs (one_shot_gc)", lint.one_shot_gc),
+                           ("Python's default collector thresholds", lambda: gc.set_threshold(*default_threshold))):
+        setting()
+        walls, cpus, result = [], [], None
+        for _ in range(max(1, args.repeat)):
+            result = None
+            gc.collect()  # the last run's IR (it has cycles) is freed outside the timing
+            t0, c0 = time.perf_counter(), time.process_time()
+            result = lint.lint_source(source.encode("utf-8"), "generated.ppme", settings)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+        gc.set_threshold(*default_threshold)
+        first = n_lines / walls[0]
+        verdict = ("ok" if first >= TARGET_LINES_PER_S else "MISSED") if setting is lint.one_shot_gc else "for information"
+        print(f"  in process, {label}: {len(result.diagnostics)} findings"
+              + (f" (first: {result.diagnostics[0].code} {result.diagnostics[0].message[:80]})" if result.diagnostics else ""))
+        print(f"    first run: {walls[0]:.3f} s = {first:,.0f} lines/s (CPU {cpus[0]:.3f} s = {n_lines / cpus[0]:,.0f} "
+              f"lines/s); target >= {TARGET_LINES_PER_S:,}: {verdict}")
+        if len(walls) > 1:
+            print(f"    best of {len(walls)} runs: {min(walls):.3f} s = {n_lines / min(walls):,.0f} lines/s "
+                  f"(CPU {min(cpus):.3f} s = {n_lines / min(cpus):,.0f} lines/s); median {statistics.median(walls):.3f} s")
+        result = None
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "generated.ppme")
         with open(path, "w", encoding="utf-8") as fh:

@@ -615,10 +615,29 @@ def main(argv=None, prog: str = PROG) -> int:
         return 2
 
 
+# Collector thresholds for the one-shot ``ppme-lint`` process. Python's default starts a
+# young collection every 700 allocations, so while the passes build and annotate a large
+# IR the collector walks it again and again (~12 % of linting 10,000 lines). With a
+# million, one such file is linted without a collection, and a run over many files still
+# frees the IRs it is done with (they hold cycles) once a million allocations pile up.
+ONE_SHOT_GC_THRESHOLD = (1_000_000, 10, 10)
+
+
+def one_shot_gc() -> None:
+    """The collector setting of the ``ppme-lint`` process (``bench/lint_speed.py`` uses it
+    too, to time what the command does); a long-running process (the language server)
+    keeps Python's default."""
+    import gc
+
+    gc.set_threshold(*ONE_SHOT_GC_THRESHOLD)
+
+
 def console_main() -> None:
-    """The ``ppme-lint`` command: ``main``, then an immediate exit once the output is
-    flushed. The IR of a large program holds reference cycles, and an ordinary exit would
-    spend 0.4 s (10,000 lines) collecting them after every finding has been written."""
+    """The ``ppme-lint`` command: ``main`` with the one-shot collector setting, then an
+    immediate exit once the output is flushed. The IR of a large program holds reference
+    cycles, and an ordinary exit would spend 0.4 s (10,000 lines) collecting them after
+    every finding has been written."""
+    one_shot_gc()
     try:
         rc = main()
     except SystemExit as e:  # argparse: --help, --version, usage errors
