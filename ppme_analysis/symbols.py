@@ -88,6 +88,30 @@ class Symbol:
         return f"<Symbol {self.kind} {self.name}{where} {self.type}>"
 
 
+_new_object = object.__new__
+
+
+def new_symbol(name: str, kind: str, node: ir.Node | None = None, type: Type | None = None,
+               span: ir.Span = ir.NOSPAN, owner: str | None = None, sets: tuple[str, ...] = (),
+               builtin: object = None) -> Symbol:
+    """``Symbol(name, kind, node, type, span, owner, sets, builtin)`` for resolve's hot
+    paths (a symbol per ``let``, the builtins of every run): calling the class goes
+    through the type's init slot to the generated ``__init__`` and costs about twice
+    setting the fields here, in the same order (so the instance is laid out as
+    ``__init__`` lays it out)."""
+    sym = _new_object(Symbol)
+    sym.name = name
+    sym.kind = kind
+    sym.node = node
+    sym.type = type
+    sym.span = span
+    sym.owner = owner
+    sym.sets = sets
+    sym.builtin = builtin
+    sym.refs = []
+    return sym
+
+
 @dataclass(eq=False)
 class Scope:
     """A block's names. ``node`` is the IR node that opens it (``None`` for the globals)."""

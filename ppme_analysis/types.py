@@ -62,7 +62,7 @@ class Type:
         return self.kind == PARTICLE
 
     def without_precision(self) -> "Type":
-        return Type(self.kind, self.dim, self.sets) if self.precision else self
+        return make(self.kind, self.dim, self.sets) if self.precision else self
 
     def __str__(self) -> str:
         if self.kind == VECTOR:
@@ -90,6 +90,21 @@ DOMAIN_T = Type(DOMAIN)
 FUNCTION_T = Type(FUNCTION)
 
 
+# The shared value of each kind without dimension, sets or precision: what from_spec()
+# gives for such a declaration, so that the passes can tell the usual plain scalar by
+# identity (an equal Type made elsewhere is the same type, only not found as fast).
+_PLAIN = {SCALAR: SCALAR_T, INTEGER: INTEGER_T, BOOLEAN: BOOLEAN_T}
+
+
+def make(kind: str, dim: int | None = None, sets: tuple[str, ...] = (), precision: str | None = None) -> Type:
+    """``Type(kind, dim, sets, precision)``: the shared one where there is one."""
+    if dim is None and not sets and precision is None:
+        t = _PLAIN.get(kind)
+        if t is not None:
+            return t
+    return Type(kind, dim, sets, precision)
+
+
 def vector(dim: int | None) -> Type:
     return Type(VECTOR, dim=dim)
 
@@ -108,10 +123,10 @@ def from_spec(spec: ir.TypeSpec | None, dim: int | None, default: Type | None = 
         if default is None:
             return None
         prec = spec.precision if spec is not None else None
-        return Type(default.kind, default.dim, default.sets, prec)
+        return make(default.kind, default.dim, default.sets, prec)
     if spec.kind == VECTOR:
         return Type(VECTOR, dim=dim, precision=spec.precision)
-    return Type(spec.kind, precision=spec.precision)
+    return make(spec.kind, precision=spec.precision)
 
 
 def same_shape(a: Type, b: Type) -> bool:

@@ -21,7 +21,9 @@ Scoping rules (see docs/language.md):
 from __future__ import annotations
 
 import bisect
+import itertools
 import keyword
+import operator
 import re
 from dataclasses import dataclass
 
@@ -458,12 +460,10 @@ class SourceIndex:
     def __init__(self, text: str) -> None:
         self.text = text or ""
         # the offset of each line's start (after every "\n"), as re.finditer would give
-        starts = [0]
-        acc = 0
         self.lines = self.text.split("\n")  # (a short line is faster to look into)
-        for length in map(len, self.lines):
-            acc += length + 1
-            starts.append(acc)
+        # each line's length and its "\n", summed (map and accumulate: no Python-level loop)
+        starts = list(itertools.accumulate(map(operator.add, map(len, self.lines), itertools.repeat(1)),
+                                           initial=0))
         starts.pop()
         self.starts = starts
 
@@ -579,6 +579,7 @@ _WORDS: dict[str, re.Pattern] = {}
 
 
 _make_span = ir.new_span
+_new_symbol = S.new_symbol
 
 
 def _is_word(w: str) -> bool:
@@ -634,6 +635,27 @@ def is_module_name(s: str) -> bool:
     return bool(s) and all(p.isidentifier() and not keyword.iskeyword(p) for p in parts)
 
 
+class _Look:
+    """What names mean in one block's expressions, found once per name.
+
+    ``find()`` walks the scopes for every name; at one ``Where`` a name's answer changes
+    only when the block itself declares the name (a ``let``: see ``Resolver._let``), so the
+    answers that need no further check are kept here: ``plain`` for names read as values
+    (locals, params, properties), ``loop_vars`` for ``p.U`` (loop variable name ->
+    property name -> (loop variable, property, (property,))), ``functions`` for calls of
+    builtins of value arguments. Anything else is looked up each time.
+    """
+
+    __slots__ = ("w", "symbols", "plain", "loop_vars", "functions")
+
+    def __init__(self, w: "Where") -> None:
+        self.w = w
+        self.symbols = w.scope.symbols if w.scope is not None else {}  # the block's own
+        self.plain: dict[str, S.Symbol] = {}
+        self.loop_vars: dict[str, dict[str, tuple]] = {}
+        self.functions: dict[str, S.Symbol] = {}
+
+
 @dataclass(frozen=True)
 class Where:
     """Where a name is used: the scope and what the enclosing blocks make visible."""
@@ -680,13 +702,16 @@ class Resolver:
     def __init__(self, ctx: Context) -> None:
         self.ctx = ctx
         self.src = SourceIndex(ctx.source)
+        self._lines, self._n_lines = self.src.lines, len(self.src.lines)  # (read for every let)
         self.table = S.SymbolTable()
+        self._add_symbol = self.table.symbols.append
+        self._top_look: _Look | None = None  # see expr()
         self.param_index: dict[int, int] = {}  # id(param symbol) -> declaration index
         self.set_decls: dict[str, ir.ParticleSet] = {}
         self.nlist_decls: dict[str, ir.Neighbours] = {}
         for b in B.BUILTINS.values():
             typ = B.name_type(b) if b.kind == B.NAME else T.FUNCTION_T
-            self.table.add(self.table.builtins, S.Symbol(b.name, S.BUILTIN, type=typ, builtin=b))
+            self.table.add(self.table.builtins, S.new_symbol(b.name, S.BUILTIN, None, typ, builtin=b))
         # one (prop,) tuple per property for ann["symbols"] of p.U: fewer objects to track
         self._one_symbol: dict[int, tuple] = {}
         # looked up for every name (find)
@@ -888,49 +913,81 @@ class Resolver:
     def block(self, stmts, where: Where, kind: str, node: ir.Node | None, scope: S.Scope | None = None) -> S.Scope:
         if scope is None:
             scope = self.table.new_scope(kind, where.scope, node)
+        pending = scope.pending
         for s in stmts:
-            if isinstance(s, ir.Let):
-                scope.pending.setdefault(s.name, s)
-        w = _replace(where, scope=scope)
-        # what expr() passes on for this block's expressions
-        inner = None if scope is self._globals or scope is self._builtins else scope.symbols
-        find_name = self.src.find_after_keyword
+            if (type(s) is _Let or isinstance(s, ir.Let)) and s.name not in pending:
+                pending[s.name] = s
+        look = _Look(_replace(where, scope=scope))
         for s in stmts:
-            if s.__class__ is _Let and (s.type is None or s.type.kind is None):
-                # stmt() of the usual let, inline
-                if s.value is not None:
-                    self._expr(s.value, w, 0, inner)
-                self._declare_local(s, S.Symbol(s.name, _LOCAL, s, None, find_name(s.span, "let", s.name)),
-                                    scope.symbols)
+            if type(s) is _Let:
+                self._let(s, look)  # (most statements: stmt() without its dispatch)
             else:
-                self.stmt(s, w)
+                self.stmt(s, look.w, look)
         return scope
 
-    def _declare_local(self, s: ir.Let, sym: S.Symbol, block_symbols: dict) -> None:
-        """``let``'s symbol into its block (what table.add does for a new name), or N002
-        when the block already defines the name (the let then refers to the first one)."""
-        first = block_symbols.get(s.name)
+    def _let(self, s: ir.Let, look: _Look) -> None:
+        """A let: its value, then its local into the block (visible from the next
+        statement), or N002 when the block already defines the name (the let then refers
+        to the first one)."""
+        value = s.value
+        if value is not None:
+            self._expr(value, look, 0)
+        name = s.name
+        sp = s.span
+        line = sp.line
+        c0 = sp.col - 1
+        end = c0 + 4 + len(name)
+        span = None
+        if sp.end_line == line and end < sp.end_col and c0 >= 0 and 0 < line <= self._n_lines:
+            # The usual layout, read off the let's line: `let NAME` one blank apart, with
+            # no word character before or after (find_after_keyword's first answer,
+            # without the call and with one slice where it takes two startswith); any
+            # other layout is left to it.
+            text = self._lines[line - 1]
+            first = name[:1]  # ("" for no name: not a word either)
+            if c0 and text[c0 - 1:end + 1] == " let " + name + " " and (first.isalnum() or first == "_"):
+                span = _make_span(line, c0 + 5, line, end + 1)  # (indented, a blank after: the commonest)
+            elif text[c0:end] == "let " + name:
+                before = text[c0 - 1:c0]  # ("" at the line's start, "" past its end:
+                after = text[end:end + 1]  # no word character, as a line break)
+                if ((before == " " or not (before.isalnum() or before == "_"))
+                        and (after == " " or not (after.isalnum() or after == "_"))
+                        and (first.isalnum() or first == "_")):
+                    span = _make_span(line, c0 + 5, line, end + 1)
+        if span is None:
+            span = self.src.find_after_keyword(sp, "let", name)
+        sym = _new_symbol(name, _LOCAL, s, None, span)
+        typ = s.type
+        if typ is not None and typ.kind is not None:
+            sym.type = T.from_spec(typ, self.table.dim)
+        block_symbols = look.symbols
+        first = block_symbols.get(name)
         if first is not None:
-            self.report(DuplicateDefinition, sym.span, what=first.kind_word, id=s.name, owner=" in this block",
+            self.report(DuplicateDefinition, span, what=first.kind_word, id=name, owner=" in this block",
                         first=f"first defined at line {first.span.line or '?'}")
             s.ann["symbol"] = first
             return
-        block_symbols[s.name] = sym
-        self.table.symbols.append(sym)
+        block_symbols[name] = sym
+        self._add_symbol(sym)
         s.ann["symbol"] = sym
+        # from now on the name means the new local in this block's expressions
+        look.plain[name] = sym
+        if name in look.loop_vars:
+            del look.loop_vars[name]
+        if name in look.functions:
+            del look.functions[name]
 
-    def stmt(self, s: ir.Stmt, w: Where) -> None:
+    def stmt(self, s: ir.Stmt, w: Where, look: _Look | None = None) -> None:
+        """One statement of the block at ``w`` (``look``: that block's answers, if any)."""
+        if look is None or look.w is not w:
+            look = _Look(w)
         if isinstance(s, ir.Let):
-            self.expr(s.value, w)
-            sym = S.Symbol(s.name, S.LOCAL, node=s, span=self.src.find_after_keyword(s.span, "let", s.name))
-            if s.type is not None and s.type.kind is not None:
-                sym.type = T.from_spec(s.type, self.table.dim)
-            self._declare_local(s, sym, w.scope.symbols)
+            self._let(s, look)
         elif isinstance(s, ir.Assign):
-            self.expr(s.value, w)
-            self.assign_target(s, w)
+            self.expr(s.value, w, look)
+            self.assign_target(s, w, look)
         elif isinstance(s, ir.If):
-            self.expr(s.cond, w)
+            self.expr(s.cond, w, look)
             self.block(s.body, w, "block", s)
             if s.orelse:
                 self.block(s.orelse, w, "block", s)
@@ -939,9 +996,9 @@ class Resolver:
         elif isinstance(s, ir.Integrate):
             self.integrate(s, w)
         elif isinstance(s, ir.Equation):
-            self.equation(s, w)
+            self.equation(s, w, look)
         elif isinstance(s, ir.Every):
-            self.expr(s.interval, w)
+            self.expr(s.interval, w, look)
             self.block(s.body, w, "block", s)
         elif isinstance(s, ir.Print):
             self.print_(s, w)
@@ -953,9 +1010,9 @@ class Resolver:
                                 owner=f' of output "{s.to}"', first=f"first defined at line {seen[c.name].span.line or '?'}")
                 else:
                     seen[c.name] = c
-                self.expr(c.value, w)
+                self.expr(c.value, w, look)
 
-    def assign_target(self, s: ir.Assign, w: Where) -> None:
+    def assign_target(self, s: ir.Assign, w: Where, look: _Look | None = None) -> None:
         tgt = s.target
         if isinstance(tgt, ir.Name):
             sym = self.find(tgt.id, w)
@@ -979,7 +1036,7 @@ class Resolver:
             self.report(AssignmentToReadOnly, tgt.span, what=sym.kind_word, id=tgt.id, hint=hint)
             return
         # p.F, p.v.x: the property at the root of the target
-        self.expr(tgt, w)
+        self.expr(tgt, w, look)
         node = tgt
         while isinstance(node, ir.Attr):
             syms = node.ann.get("symbols")
@@ -1091,7 +1148,7 @@ class Resolver:
         ascii_form = bool(s.span.line) and self.src.text.startswith("d(", self.src.offset(s.span.line, s.span.col))
         return self.src.find(s.span, s.target, nth=1 if ascii_form and s.target == "d" else 0)
 
-    def equation(self, s: ir.Equation, w: Where) -> None:
+    def equation(self, s: ir.Equation, w: Where, look: _Look | None = None) -> None:
         span = self.target_span(s)
         if w.integrate is None or w.in_loop:
             owners = [n for n, props in self.table.properties.items() if s.target in props]
@@ -1129,7 +1186,7 @@ class Resolver:
                                 hint="; ids are assigned by the runtime")
                 elif prop.name == "pos" and self.set_decls[w.integrate].immobile:
                     self.report(ImmobilePositionChanged, span, set=w.integrate)
-        self.expr(s.rhs, w)
+        self.expr(s.rhs, w, look)
 
     def print_(self, s: ir.Print, w: Where) -> None:
         set_sym = self.global_ref(s.set, S.SET, self.src.find(s.span, s.set, after=("print",)), "particle set")
@@ -1207,8 +1264,8 @@ class Resolver:
         if sym.owner not in w.nlists and not w.quiet:
             self.report(ContactOutsideNeighbourLoop, span, id=sym.name, nlist=sym.owner)
 
-    def name_value(self, node: ir.Name, w: Where) -> None:
-        """A name read as a value."""
+    def name_value(self, node: ir.Name, w: Where, look: _Look | None = None) -> None:
+        """A name read as a value (a plain value's answer goes into ``look``)."""
         sym = self.find(node.id, w)
         if sym is None:
             self.unresolved(node.id, node.span, w)
@@ -1217,6 +1274,8 @@ class Resolver:
         if kind in _PLAIN_VALUES and (kind != S.PARAM or w.param_index is None):
             node.ann["symbol"] = sym
             sym.refs.append(node.span)
+            if look is not None:
+                look.plain[node.id] = sym
             return
         if sym.kind == S.PARAM and w.param_index is not None:
             idx = self.param_index.get(id(sym), -1)
@@ -1265,9 +1324,10 @@ class Resolver:
         self.ctx.report(UnknownProperty(span, where=where, prop=prop, hint=hint, fixes=fixes))
         return None
 
-    def attr(self, node: ir.Attr, w: Where) -> bool:
+    def attr(self, node: ir.Attr, w: Where, look: _Look | None = None) -> bool:
         """``p.U`` with ``p`` a name. Returns False when the value is an ordinary value
-        (``v.x``), left to the caller to resolve as such."""
+        (``v.x``), left to the caller to resolve as such. The answer for p.U of a loop
+        variable over one set goes into ``look``."""
         base = node.value
         sym = self.find(base.id, w)
         if sym is None or sym.kind != S.PARTICLE_VAR:
@@ -1287,10 +1347,18 @@ class Resolver:
         if len(sets) == 1:  # the usual p.U: one set, which has it
             prop = self.table.properties.get(sets[0], _NO_PROPS).get(node.attr)
             if prop is not None:
+                one = self._one_symbol.get(id(prop))
+                if one is None:
+                    one = self._one_symbol[id(prop)] = (prop,)
                 ann = node.ann
                 ann["symbol"] = prop
-                ann["symbols"] = (prop,)
+                ann["symbols"] = one
                 prop.refs.append(span)
+                if look is not None:
+                    props = look.loop_vars.get(base.id)
+                    if props is None:
+                        props = look.loop_vars[base.id] = {}
+                    props[node.attr] = (sym, prop, one)
                 return True
         where = f"set '{sets[0]}'" if len(sets) == 1 else f"'{base.id}'"
         syms = self.property_of(sets, node.attr, span, where=where, var=base.id)
@@ -1304,8 +1372,9 @@ class Resolver:
     def call(self, node: ir.Call, w: Where) -> list[tuple[ir.Expr, Where]]:
         return [(a, w) for a in self.call_args(node, w)]
 
-    def call_args(self, node: ir.Call, w: Where):
-        """Resolve the called name; returns the arguments that are values (to resolve)."""
+    def call_args(self, node: ir.Call, w: Where, look: _Look | None = None):
+        """Resolve the called name; returns the arguments that are values (to resolve).
+        The answer for a builtin of value arguments goes into ``look``."""
         span = func_span(node)
         sym = self.find(node.func, w)
         if sym is not None and sym.kind == S.BUILTIN:
@@ -1314,6 +1383,8 @@ class Resolver:
                 # the usual sqrt(x): a builtin of value arguments
                 node.ann["symbol"] = sym
                 sym.refs.append(span)
+                if look is not None:
+                    look.functions[node.func] = sym
                 return node.args
         args = list(node.args)
         if sym is None:
@@ -1348,23 +1419,30 @@ class Resolver:
         return args
 
     # ------------------------------------------------------------------ expressions
-    def expr(self, e: ir.Expr | None, w: Where) -> None:
-        """Resolve every name in ``e``, in source order (pre-order, left to right)."""
+    def expr(self, e: ir.Expr | None, w: Where, look: _Look | None = None) -> None:
+        """Resolve every name in ``e``, in source order (pre-order, left to right).
+        ``look``: the answers already found for the block at ``w``, if any."""
         if e is not None:
-            scope = w.scope
-            inner = None if scope is self._globals or scope is self._builtins or scope is None else scope.symbols
-            self._expr(e, w, 0, inner)
+            if look is None or look.w is not w:
+                # the declarations' expressions share their Where: one look for each (the
+                # globals do not change once declared)
+                look = self._top_look
+                if look is None or look.w is not w:
+                    look = _Look(w)
+                    if w.scope is self._globals:
+                        self._top_look = look
+            self._expr(e, look, 0)
 
-    def _expr(self, node, w: Where, depth: int, inner: dict | None) -> None:
+    def _expr(self, node, look: _Look, depth: int) -> None:
         # Recursive (a call per node is cheaper than an explicit stack of pairs), with the
-        # common leaves inline in their parent's loop: a local read in its own block (x)
-        # and p.U of a loop variable over one set. ``inner`` is the symbols of w's block
-        # (None at the top level): a name found there is what find() would return. The
-        # parser bounds the depth; a deeper hand-built tree goes to expr_iterative.
-        c = node.__class__
+        # common leaves inline in their parent's loop: a name whose answer ``look`` holds
+        # (a local, param or property) and p.U of a loop variable over one set; the rest
+        # goes through name_value() and attr(), which fill ``look``. The parser bounds the
+        # depth; a deeper hand-built tree goes to expr_iterative.
+        c = type(node)  # (type(): an attribute load at a site of many classes is slower)
         if c is _BinOp:
             if depth > _MAX_RECURSION:
-                self.expr_iterative(node, w)
+                self.expr_iterative(node, look.w)
                 return
             kids = (node.left, node.right)
         elif c is _Name or (c is _Attr and node.value.__class__ is _Name):
@@ -1372,27 +1450,32 @@ class Resolver:
         elif c is _Num:
             return
         elif c is _Call:
-            kids = self.call_args(node, w)
+            sym = look.functions.get(node.func)
+            if sym is not None:  # the usual sqrt(x), as call_args() answers it
+                node.ann["symbol"] = sym
+                sp = node.span  # func_span(node), inline
+                sym.refs.append(_make_span(sp.line, sp.col, sp.line, sp.col + len(node.func)) if sp.line else sp)
+                kids = node.args
+            else:
+                kids = self.call_args(node, look.w, look)
             if not kids:
                 return
             if depth > _MAX_RECURSION:
                 for a in kids:
-                    self.expr_iterative(a, w)
+                    self.expr_iterative(a, look.w)
                 return
         elif c is _Attr:
             if depth > _MAX_RECURSION:
-                self.expr_iterative(node, w)
+                self.expr_iterative(node, look.w)
             elif node.value is not None:
-                self._expr(node.value, w, depth + 1, inner)
+                self._expr(node.value, look, depth + 1)
             return
         elif c is _Reduction:
-            for sub, where in self.reduction(node, w):
+            for sub, where in self.reduction(node, look.w):
                 if depth > _MAX_RECURSION:
                     self.expr_iterative(sub, where)
                 else:
-                    scope = where.scope
-                    inner = None if scope is self._globals or scope is self._builtins or scope is None else scope.symbols
-                    self._expr(sub, where, depth + 1, inner)
+                    self._expr(sub, _Look(where), depth + 1)
             return
         elif c is _Unary or c is _IfExp:  # sub_expressions() of the two, inline
             if c is _Unary:
@@ -1402,57 +1485,51 @@ class Resolver:
             if not kids:
                 return
             if depth > _MAX_RECURSION:
-                self.expr_iterative(node, w)
+                self.expr_iterative(node, look.w)
                 return
         elif isinstance(node, ir.Node):
             kids = sub_expressions(node)
             if not kids:
                 return
             if depth > _MAX_RECURSION:
-                self.expr_iterative(node, w)
+                self.expr_iterative(node, look.w)
                 return
         else:
             return
+        plain = look.plain
         for k in kids:
-            kc = k.__class__
+            kc = type(k)
             if kc is _Name:
-                sym = inner.get(k.id) if inner is not None else None
-                if sym is not None and sym.kind == _LOCAL:
+                sym = plain.get(k.id)
+                if sym is not None:
                     k.ann["symbol"] = sym
                     sym.refs.append(k.span)
                 else:
-                    self.name_value(k, w)
+                    self.name_value(k, look.w, look)
             elif kc is _Attr:
                 base = k.value
                 if base.__class__ is _Name:
-                    sym = inner.get(base.id) if inner is not None else None
-                    if sym is not None and sym.kind == _PARTICLE_VAR and len(sym.sets) == 1:
-                        prop = self.table.properties.get(sym.sets[0], _NO_PROPS).get(k.attr)
-                        if prop is not None:  # p.U, what attr() does when U is found
-                            base.ann["symbol"] = sym
-                            sym.refs.append(base.span)
-                            sp = k.span  # attr_span(k), inline
-                            n = len(k.attr)
-                            if sp.line and sp.end_col - n >= 1:
-                                span = _make_span(sp.end_line, sp.end_col - n, sp.end_line, sp.end_col)
-                            else:
-                                span = sp
-                            ann = k.ann
-                            ann["symbol"] = prop
-                            one = self._one_symbol.get(id(prop))
-                            if one is None:
-                                one = self._one_symbol[id(prop)] = (prop,)
-                            ann["symbols"] = one
-                            prop.refs.append(span)
-                            continue
-                    if not self.attr(k, w):
-                        self.name_value(base, w)
+                    props = look.loop_vars.get(base.id)
+                    found = props.get(k.attr) if props is not None else None
+                    if found is not None:  # p.U, what attr() does when U is found
+                        var, prop, one = found
+                        base.ann["symbol"] = var
+                        var.refs.append(base.span)
+                        sp = k.span  # attr_span(k), inline
+                        n = len(k.attr)
+                        ann = k.ann
+                        ann["symbol"] = prop
+                        ann["symbols"] = one
+                        prop.refs.append(_make_span(sp.end_line, sp.end_col - n, sp.end_line, sp.end_col)
+                                         if sp.line and sp.end_col - n >= 1 else sp)
+                    elif not self.attr(k, look.w, look):
+                        self.name_value(base, look.w, look)
                 else:
-                    self._expr(k, w, depth + 1, inner)
+                    self._expr(k, look, depth + 1)
             elif kc is _Num:
                 continue
-            elif c is not _BinOp or isinstance(k, _Expr):  # (a BinOp's non-Expr side: skipped)
-                self._expr(k, w, depth + 1, inner)
+            elif kc is _BinOp or c is not _BinOp or isinstance(k, _Expr):  # (a BinOp's non-Expr side: skipped)
+                self._expr(k, look, depth + 1)
 
     def expr_iterative(self, e: ir.Expr | None, w: Where) -> None:
         """Resolve every name in ``e`` with an explicit stack (for any depth)."""

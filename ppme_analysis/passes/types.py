@@ -237,7 +237,9 @@ _SCALAR, _INTEGER, _SCALAR_T, _INTEGER_T = T.SCALAR, T.INTEGER, T.SCALAR_T, T.IN
 _MAX_RECURSION = 200  # deeper expressions are typed by Typer.expr_iterative
 _REAL_ARGS = (B.REAL,)
 _Call, _Unary, _BOOLEAN_T, _COMPARE_OPS = ir.Call, ir.Unary, T.BOOLEAN_T, ir.COMPARE_OPS
+_IfExp = ir.IfExp
 _Let = ir.Let
+_VALUE_KINDS = frozenset(T.VALUE_KINDS)
 
 DIFF_WORDS = {"lap": "∇²", "grad": "∇", "div": "∇·", "partial": "∂/∂"}
 
@@ -259,6 +261,10 @@ class Typer:
         self.ctx = ctx
         self.table = table
         self.dim = table.dim
+        # builtin symbol -> (fewest, most arguments, result type or None for "same") for
+        # the builtins of real arguments whose result needs no further check (sqrt, min),
+        # False for every other callee; filled as calls are met
+        self._real_calls: dict[S.Symbol, tuple | bool] = {}
 
     def report(self, rule: type[Rule], span: ir.Span, **args) -> None:
         self.ctx.report(rule(span, **args))
@@ -310,7 +316,7 @@ class Typer:
                 # `param mu: [1] = 1` is a scalar: integers only where the kind says so
                 kind = T.SCALAR if t.kind == T.INTEGER else t.kind
                 prec = d.type.precision if d.type is not None else None
-                sym.type = T.Type(kind, t.dim, precision=prec)
+                sym.type = T.make(kind, t.dim, precision=prec)
         elif d.value is not None:
             self.store(sym.type, d.value, t, f"param '{d.name}'")
 
@@ -338,7 +344,7 @@ class Typer:
                 if t is None:
                     continue
                 if t.kind in (T.SCALAR, T.INTEGER) or T.is_zero_literal(p.init):
-                    sym.type = T.Type(T.SCALAR, precision=p.type.precision if p.type else None)
+                    sym.type = T.make(T.SCALAR, precision=p.type.precision if p.type else None)
                 elif t.kind == T.VECTOR:
                     sym.type = T.Type(T.VECTOR, t.dim, precision=p.type.precision if p.type else None)
                 else:
@@ -384,24 +390,22 @@ class Typer:
     # ------------------------------------------------------------------ statements
     def stmts(self, body) -> None:
         for s in body:
-            if s.__class__ is _Let:  # stmt() of a let, without its dispatch (most statements)
-                self._let(s, self._expr(s.value, 0) if s.value is not None else None)
+            if isinstance(s, _Let):  # (most statements: here, without stmt()'s dispatch)
+                # the local's type: checked against its declaration, or taken from its value
+                t = self._expr(s.value, 0) if s.value is not None else None
+                sym = s.ann.get("symbol")
+                if sym is None or sym.node is not s:
+                    continue
+                if sym.type is not None:  # declared: let x: vector = ...
+                    self.store(sym.type, s.value, t, f"local '{s.name}'")
+                elif t is not None and t.kind in _VALUE_KINDS:  # (t.is_value, without the property call)
+                    sym.type = t
             else:
                 self.stmt(s)
 
-    def _let(self, s: ir.Let, t) -> None:
-        """The local's type: checked against its declaration, or taken from its value ``t``."""
-        sym = s.ann.get("symbol")
-        if sym is None or sym.node is not s:
-            return
-        if sym.type is not None:  # declared: let x: vector = ...
-            self.store(sym.type, s.value, t, f"local '{s.name}'")
-        elif t is not None and t.is_value:
-            sym.type = t
-
     def stmt(self, s: ir.Stmt) -> None:
         if isinstance(s, ir.Let):
-            self._let(s, self.expr(s.value))
+            self.stmts((s,))  # (a let is typed there)
         elif isinstance(s, ir.Assign):
             self.assign(s)
         elif isinstance(s, ir.If):
@@ -472,20 +476,25 @@ class Typer:
         # inline in their parent's loop: most nodes are leaves, and a call for each would
         # cost more than typing it. The parser bounds the depth; a deeper hand-built tree
         # goes to expr_iterative. Returns what ann["type"] now holds.
-        c = n.__class__
-        leaf = c is _Name or c is _Num or (c is _Attr and n.value.__class__ is _Name)
-        if leaf:
-            kids = (n,)  # a leaf at the top: the loop below types it
-        elif depth > _MAX_RECURSION:
-            return self.expr_iterative(n)
-        elif c is _BinOp:
+        c = type(n)  # (type(): an attribute load at a site of many classes is slower)
+        if c is _BinOp:  # the most common inner nodes first
+            if depth > _MAX_RECURSION:
+                return self.expr_iterative(n)
             kids = (n.right, n.left)
         elif c is _Call:
+            if depth > _MAX_RECURSION:
+                return self.expr_iterative(n)
             kids = n.args
             if len(kids) > 1:
                 kids = kids[::-1]
         elif c is _Unary:
+            if depth > _MAX_RECURSION:
+                return self.expr_iterative(n)
             kids = (n.operand,)
+        elif c is _Name or c is _Num or (c is _Attr and n.value.__class__ is _Name):
+            kids = (n,)  # a leaf at the top: the loop below types it
+        elif depth > _MAX_RECURSION:
+            return self.expr_iterative(n)
         else:
             get = _EXPR_CHILDREN.get(c)
             kids = get(n) if get is not None else tuple(n.children())
@@ -493,78 +502,83 @@ class Typer:
                 kids = kids[::-1]
         a = b = None  # the types of the last two children typed (left and right of a BinOp)
         for k in kids:
-            kc = k.__class__
+            kc = type(k)
             if kc is _Name:
                 ann = k.ann
                 sym = ann.get("symbol")
-                t = sym.type if sym is not None and not ann.get("misused") else None
+                t = sym.type if sym is not None and "misused" not in ann else None
                 if t is not None:
                     ann["type"] = t
                 else:
                     t = ann.get("type")
-            elif kc is _Num:
+            elif kc is _Num:  # (what num() gives)
                 v = k.value
-                t = _INTEGER_T if k.unit is None and (v.__class__ is int or (
-                    isinstance(v, int) and v.__class__ is not bool)) else _SCALAR_T
+                t = _SCALAR_T if type(v) is float else _INTEGER_T if (
+                    k.unit is None and isinstance(v, int) and type(v) is not bool) else _SCALAR_T
                 k.ann["type"] = t
-            elif kc is _Attr and k.value.__class__ is _Name:
-                base = k.value  # p.U: the particle p, then the property
-                ann = base.ann
-                sym = ann.get("symbol")
-                t = sym.type if sym is not None and not ann.get("misused") else None
-                if t is not None:
-                    ann["type"] = t
-                ann = k.ann
-                prop = ann.get("symbol")
-                syms = ann.get("symbols") if prop is not None else None
-                if prop is not None and (not syms or (len(syms) == 1 and syms[0] is prop)):
-                    t = prop.type  # p.U of one set: the property's type
-                else:
-                    t = self.attr(k)
-                if t is not None:
-                    ann["type"] = t
-                else:
-                    t = ann.get("type")
-            elif isinstance(k, _Expr):
+            elif kc is _Attr:
+                base = k.value
+                if base.__class__ is not _Name:
+                    t = self._expr(k, depth + 1)
+                else:  # p.U: the particle p, then the property
+                    ann = base.ann
+                    sym = ann.get("symbol")
+                    if sym is not None and "misused" not in ann:
+                        t = sym.type
+                        if t is not None:
+                            ann["type"] = t
+                    ann = k.ann
+                    prop = ann.get("symbol")
+                    syms = ann.get("symbols")
+                    if prop is not None and (not syms or (len(syms) == 1 and syms[0] is prop)):
+                        t = prop.type  # p.U of one set: the property's type
+                    else:
+                        t = self.attr(k)
+                    if t is not None:
+                        ann["type"] = t
+                    else:
+                        t = ann.get("type")
+            elif kc is _BinOp or isinstance(k, _Expr):
                 t = self._expr(k, depth + 1)
             else:
                 continue
             b = a
             a = t
-        if leaf:
-            return a
         if c is _BinOp:
-            if a is not None and b is not None:
-                ka = a.kind
-                kb = b.kind
-                if (ka == _SCALAR or ka == _INTEGER) and (kb == _SCALAR or kb == _INTEGER):
-                    op = n.op
-                    # two real numbers: binop's result without its checks (none can fail)
-                    if op == "*" or op == "+" or op == "-":
-                        t = _INTEGER_T if ka == _INTEGER and kb == _INTEGER else _SCALAR_T
-                        n.ann["type"] = t
-                        return t
-                    if op == "/":
-                        n.ann["type"] = _SCALAR_T
-                        return _SCALAR_T
-                    if op == "^":
-                        right = n.right
-                        t = _INTEGER_T if ka == _INTEGER and isinstance(right, ir.Num) and isinstance(
-                            right.value, int) else _SCALAR_T
-                        n.ann["type"] = t
-                        return t
-                    if op in _COMPARE_OPS:
-                        n.ann["type"] = _BOOLEAN_T
-                        return _BOOLEAN_T
-            t = self.binop(n)
+            # two plain real numbers (the shared SCALAR_T, INTEGER_T: declarations without a
+            # precision get them): binop's result without its checks, none of which can fail
+            if (a is _SCALAR_T or a is _INTEGER_T) and (b is _SCALAR_T or b is _INTEGER_T):
+                op = n.op
+                if op == "*" or op == "+" or op == "-":
+                    t = _INTEGER_T if a is _INTEGER_T and b is _INTEGER_T else _SCALAR_T
+                elif op == "/":
+                    t = _SCALAR_T
+                elif op == "^":
+                    right = n.right
+                    t = _INTEGER_T if a is _INTEGER_T and isinstance(right, ir.Num) and isinstance(
+                        right.value, int) else _SCALAR_T
+                elif op in _COMPARE_OPS:
+                    t = _BOOLEAN_T
+                else:
+                    t = self.binop(n)
+            else:
+                t = self.binop(n)
         elif c is _Call:
             t = self.call(n)
         elif c is _Unary:
-            # -x of a number: the number's type without its precision (what unary() gives)
-            if a is not None and n.op != "not" and (a.kind == _SCALAR or a.kind == _INTEGER):
-                t = a.without_precision() if a.precision else a
+            # -x of a plain number: that number's type (what unary() gives)
+            t = a if (a is _SCALAR_T or a is _INTEGER_T) and n.op != "not" else self.unary(n)
+        elif c is _Name or c is _Num or c is _Attr and n.value.__class__ is _Name:
+            return a  # a leaf at the top, typed in the loop
+        elif c is _IfExp and a is _BOOLEAN_T and (b is _SCALAR_T or b is _INTEGER_T) and isinstance(
+                n.cond, _Expr) and isinstance(n.then, _Expr) and isinstance(n.orelse, _Expr):
+            # `x if c else y` of plain numbers (a, b: the condition's and then's types, typed
+            # last): what ifexp() gives
+            o = n.orelse.ann.get("type")
+            if o is _SCALAR_T or o is _INTEGER_T:
+                t = _INTEGER_T if b is _INTEGER_T and o is _INTEGER_T else _SCALAR_T
             else:
-                t = self.unary(n)
+                t = self.ifexp(n)
         else:
             rule = self._type_rules
             if rule is None:
@@ -668,7 +682,7 @@ class Typer:
     @staticmethod
     def value_type(e: ir.Expr | None) -> T.Type | None:
         t = e.ann.get("type") if e is not None else None
-        return t if t is not None and t.is_value else None
+        return t if t is not None and t.kind in _VALUE_KINDS else None  # (t.is_value)
 
     def attr(self, n: ir.Attr) -> T.Type | None:
         prop = n.ann.get("symbol")
@@ -800,9 +814,31 @@ class Typer:
         return T.vector(T.join_dims(a, b))
 
     def call(self, n: ir.Call) -> T.Type | None:
-        sym = n.ann.get("symbol")
-        if sym is None or n.ann.get("misused"):
+        ann = n.ann
+        sym = ann.get("symbol")
+        if sym is None or ann.get("misused"):
             return None
+        rule = self._real_calls.get(sym)
+        if rule is None:
+            rule = self._real_calls[sym] = self._real_call_rule(sym)
+        if rule:  # sqrt(x), min(a, b): the usual call, its result without the general checks
+            fewest, most, result = rule
+            args = n.args
+            if fewest <= len(args) and (most is None or len(args) <= most):
+                integers = True
+                for a in args:
+                    t = a.ann.get("type")
+                    if t is None:
+                        break
+                    kind = t.kind
+                    if kind == _SCALAR:
+                        integers = False
+                    elif kind != _INTEGER:
+                        break
+                else:  # every argument a real number
+                    if result is not None:
+                        return result
+                    return _INTEGER_T if integers and args else _SCALAR_T  # "same"
         if sym.kind == S.EXTERN:
             return self.extern_call(n, sym)
         b: B.Builtin = sym.builtin
@@ -866,6 +902,22 @@ class Typer:
                         message=f"{n.func}() of vectors of different dimensions ({', '.join(map(str, sorted(vdims)))})")
             return None
         return b.result_type(types, self.dim)
+
+    @staticmethod
+    def _real_call_rule(sym: S.Symbol) -> tuple | bool:
+        """call()'s shortcut for calls of ``sym`` (see ``_real_calls``): what
+        result_type() gives for real arguments, where the general path checks nothing
+        more (no vec(): its count is checked against the domain)."""
+        b = sym.builtin
+        if sym.kind != S.BUILTIN or b is None or b.kind != B.FUNCTION or b.args != _REAL_ARGS:
+            return False
+        if b.result == "scalar":
+            return (b.min_args, b.max_args, T.SCALAR_T)
+        if b.result == "integer":
+            return (b.min_args, b.max_args, T.INTEGER_T)
+        if b.result == "same":
+            return (b.min_args, b.max_args, None)
+        return False
 
     def extern_call(self, n: ir.Call, sym: S.Symbol) -> T.Type | None:
         d: ir.Extern = sym.node
