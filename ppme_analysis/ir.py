@@ -111,6 +111,13 @@ class Node:
                 extend(kids)
 
 
+# The dataclass leaves the span's default (NOSPAN) on the class as a class attribute; the
+# generated __init__ keeps its own copy of the default. A plain (non-descriptor) class
+# attribute of the same name keeps CPython 3.11 from specialising ``node.span`` reads as
+# instance-attribute loads (~3x slower), and every pass reads spans, so it is removed.
+del Node.span
+
+
 # --------------------------------------------------------------------------- units
 
 
