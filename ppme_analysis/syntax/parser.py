@@ -161,6 +161,26 @@ _Let_at = _node_factory(ir.Let, on_line=True)
 _Call_at = _node_factory(ir.Call, on_line=True)
 
 
+def _reduce_operators(ops: list, operands: list, least: int, line: int, col: int) -> bool:
+    """The statement fast path's reduction: the operators of precedence ``least`` or more
+    on top of ``ops`` applied to their operands (each node ending at ``col``, where the
+    last token ended). False when two comparisons would chain (``a < b < c``)."""
+    while ops:
+        entry = ops[-1]
+        if entry[0] < least:
+            break
+        if least == 5 and entry[0] == 5:  # comparisons do not chain
+            return False
+        ops.pop()
+        if entry[1]:
+            operands[-1] = _Unary_at(entry[2], operands[-1], line, entry[3], col)
+        else:
+            right = operands.pop()
+            left = operands[-1]
+            operands[-1] = _BinOp_at(entry[2], left, right, line, left.span.col, col)
+    return True
+
+
 class _Abort(Exception):
     """Stops the parse of one item with a diagnostic (nesting too deep, bad indentation)."""
 
@@ -1740,6 +1760,7 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
     PAREN, CALL, COND, ORELSE = range(4)
     max_frames = MAX_PAREN_DEPTH - 10  # (brackets and conditionals: fewer brackets than that)
     Name, Num, Attr, BinOp, Unary, Cond, Call = _Name_at, _Num_at, _Attr_at, _BinOp_at, _Unary_at, _IfExp_at, _Call_at
+    reduce_operators = _reduce_operators
 
     def expression(text, line, ls, prev, start):
         """The expression (and the newline after it) whose text starts at ``start`` on
@@ -1828,19 +1849,8 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
                                 return None
                         e = s + len(word)
                     # (each operand reduced here ends where the last token ended: col)
-                    while ops:
-                        entry = ops[-1]
-                        if entry[0] < least:
-                            break
-                        if least == 5 and entry[0] == 5:  # comparisons do not chain
-                            return None
-                        ops.pop()
-                        if entry[1]:
-                            operands[-1] = Unary(entry[2], operands[-1], line, entry[3], col)
-                        else:
-                            right = operands.pop()
-                            left = operands[-1]
-                            operands[-1] = BinOp(entry[2], left, right, line, left.span.col, col)
+                    if not reduce_operators(ops, operands, least, line, col):
+                        return None
                     if infix is not None:
                         ops.append(infix)
                         col = e
@@ -1969,14 +1979,7 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
             # the end of the line
             if want:
                 return None
-            while ops:
-                entry = ops.pop()
-                if entry[1]:
-                    operands[-1] = Unary(entry[2], operands[-1], line, entry[3], col)
-                else:
-                    right = operands.pop()
-                    left = operands[-1]
-                    operands[-1] = BinOp(entry[2], left, right, line, left.span.col, col)
+            reduce_operators(ops, operands, 0, line, col)  # (every operator has precedence >= 1)
             node = operands[0]
             if frames and frames[-1][0] == COND:
                 return None
