@@ -487,13 +487,12 @@ class SourceIndex:
             c0 = span.col - 1
             q = c0 + len(keyword) + 1
             end = q + len(word)
-            if (span.end_line == line and end < span.end_col and ltext.startswith(keyword, c0)
-                    and ltext.startswith(word, q) and ltext[q - 1] == " "):
+            first = word[0]
+            if (span.end_line == line and end < span.end_col and ltext[c0:end] == f"{keyword} {word}"
+                    and (first.isalnum() or first == "_")):
                 before = ltext[c0 - 1] if c0 else " "
                 after = ltext[end] if end < len(ltext) else " "
-                first = word[0]
-                if (not (before.isalnum() or before == "_" or after.isalnum() or after == "_")
-                        and (first.isalnum() or first == "_")):
+                if not (before.isalnum() or before == "_" or after.isalnum() or after == "_"):
                     return _make_span(line, q + 1, line, end + 1)
             text = self.text
             lo = starts[line - 1] + span.col - 1  # the node's start, not clamped
@@ -702,7 +701,6 @@ class Resolver:
     def __init__(self, ctx: Context) -> None:
         self.ctx = ctx
         self.src = SourceIndex(ctx.source)
-        self._lines, self._n_lines = self.src.lines, len(self.src.lines)  # (read for every let)
         self.table = S.SymbolTable()
         self._add_symbol = self.table.symbols.append
         self._top_look: _Look | None = None  # see expr()
@@ -933,29 +931,7 @@ class Resolver:
         if value is not None:
             self._expr(value, look, 0)
         name = s.name
-        sp = s.span
-        line = sp.line
-        c0 = sp.col - 1
-        end = c0 + 4 + len(name)
-        span = None
-        if sp.end_line == line and end < sp.end_col and c0 >= 0 and 0 < line <= self._n_lines:
-            # The usual layout, read off the let's line: `let NAME` one blank apart, with
-            # no word character before or after (find_after_keyword's first answer,
-            # without the call and with one slice where it takes two startswith); any
-            # other layout is left to it.
-            text = self._lines[line - 1]
-            first = name[:1]  # ("" for no name: not a word either)
-            if c0 and text[c0 - 1:end + 1] == " let " + name + " " and (first.isalnum() or first == "_"):
-                span = _make_span(line, c0 + 5, line, end + 1)  # (indented, a blank after: the commonest)
-            elif text[c0:end] == "let " + name:
-                before = text[c0 - 1:c0]  # ("" at the line's start, "" past its end:
-                after = text[end:end + 1]  # no word character, as a line break)
-                if ((before == " " or not (before.isalnum() or before == "_"))
-                        and (after == " " or not (after.isalnum() or after == "_"))
-                        and (first.isalnum() or first == "_")):
-                    span = _make_span(line, c0 + 5, line, end + 1)
-        if span is None:
-            span = self.src.find_after_keyword(sp, "let", name)
+        span = self.src.find_after_keyword(s.span, "let", name)
         sym = _new_symbol(name, _LOCAL, s, None, span)
         typ = s.type
         if typ is not None and typ.kind is not None:

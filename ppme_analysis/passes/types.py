@@ -477,24 +477,18 @@ class Typer:
         # cost more than typing it. The parser bounds the depth; a deeper hand-built tree
         # goes to expr_iterative. Returns what ann["type"] now holds.
         c = type(n)  # (type(): an attribute load at a site of many classes is slower)
+        if depth > _MAX_RECURSION and not (c is _Name or c is _Num or (c is _Attr and n.value.__class__ is _Name)):
+            return self.expr_iterative(n)
         if c is _BinOp:  # the most common inner nodes first
-            if depth > _MAX_RECURSION:
-                return self.expr_iterative(n)
             kids = (n.right, n.left)
         elif c is _Call:
-            if depth > _MAX_RECURSION:
-                return self.expr_iterative(n)
             kids = n.args
             if len(kids) > 1:
                 kids = kids[::-1]
         elif c is _Unary:
-            if depth > _MAX_RECURSION:
-                return self.expr_iterative(n)
             kids = (n.operand,)
         elif c is _Name or c is _Num or (c is _Attr and n.value.__class__ is _Name):
             kids = (n,)  # a leaf at the top: the loop below types it
-        elif depth > _MAX_RECURSION:
-            return self.expr_iterative(n)
         else:
             get = _EXPR_CHILDREN.get(c)
             kids = get(n) if get is not None else tuple(n.children())

@@ -1005,11 +1005,6 @@ class _Inference:
     def _body(self, body) -> None:
         """_stmt of each statement of a block whose scopes are pushed, with the let
         without a declared type (most statements) inline: what _let does for it."""
-        lets = self.lets
-        let_nodes = self.let_nodes
-        local_dims = self.local_dims
-        scope = self.local_scopes[-1]  # (nested blocks push and pop their own)
-        symcache = self._symcache
         ev = self._ev
         sums, ifs, direct = self._lists  # (empty between statements: see _eval)
         for s in body:
@@ -1023,19 +1018,7 @@ class _Inference:
                 if term is ANY:  # let x = 0: what x later meets says its unit
                     term = self._new_var("local", s.name, s, DIMENSIONLESS, report=False)
                     self._set_term(s.value, term)
-                lets[id(s)] = term
-                let_nodes.append(s)
-                sp = s.span
-                key = (s.name, sp.line, sp.col)
-                local_dims[key] = term  # (see _let)
-                if type(term) is Dim:
-                    s.ann["dim"] = term
-                else:
-                    self.open_lets.append((s, key))
-                scope[s.name] = term
-                sym = s.ann.get("symbol")
-                if sym is not None and sym.kind == "local" and sym.node is s:
-                    symcache[id(sym)] = term  # what every later read of the local gets
+                self._record_let(s, term)
             else:
                 self._stmt(s)
 
@@ -1114,21 +1097,25 @@ class _Inference:
                 self._set_term(s.value, term)
         else:
             term = ERR
+        self._record_let(s, term)
+
+    def _record_let(self, s: ir.Let, term) -> None:
+        """The let's term, recorded for its local. Its dim and its entry in
+        facts["units"]["locals"] are written now, while the node is at hand (a Dim is
+        final); another term is a placeholder that keeps the let's place in the dict,
+        substituted by _report after solving."""
         self.lets[id(s)] = term
         self.let_nodes.append(s)
-        # The let's dim and its entry in facts["units"]["locals"] are written now, while
-        # the node is at hand (a Dim is final); another term is a placeholder that keeps
-        # the let's place in the dict, substituted by _report after solving.
         sp = s.span
         key = (s.name, sp.line, sp.col)
         self.local_dims[key] = term
-        if term.__class__ is Dim:
+        if type(term) is Dim:
             s.ann["dim"] = term
         else:
             self.open_lets.append((s, key))
         self.local_scopes[-1][s.name] = term
         sym = s.ann.get("symbol")
-        if sym is not None and getattr(sym, "node", None) is s and sym.kind == "local":
+        if sym is not None and sym.kind == "local" and sym.node is s:
             # from here on every read of this local has the let's term (_symbol_term)
             self._symcache[id(sym)] = term
 
