@@ -274,47 +274,33 @@ class _ModelBuilder:
 
     # ---- statements
     def _block(self, stmts, env: _Env) -> None:
-        m = self.m
-        bindings, uid_of, writes, expr_info = m.bindings, m.uid_of, m.writes, m.expr_info
-        names, seen, props, plain = env.names, env.seen, env.props, env.plain
-        depth = len(self.frames)
-        level = depth - 1
-        # the write sets of the enclosing frames (nested statements push and pop theirs)
-        frame_writes = [m.frame_writes[id(f)] for f in self.frames]
-        v = self._v
         for s in stmts:
-            if s.__class__ is _Let:  # what _stmt does for a let (most statements), inline
-                value = s.value
-                if value is not None:  # _expr(value, env), inline
-                    acc = self.acc = set()
-                    events = self.events = []
-                    self.whole = True
-                    try:
-                        flags = v(value, env, depth, True)[2]
-                    except RecursionError:  # (see _expr)
-                        self._expr_iter(value, env)
-                    else:
-                        if self.whole:
-                            expr_info[id(value)] = (acc, events or (), flags)
-                uid = len(bindings)
-                name = s.name
-                bindings.append(Binding(uid, "local", name, s, level))
-                uid_of[id(s)] = uid
-                local = ("local", uid)
-                names[name] = local  # env.bind(name, local), inline
-                if name in seen:  # (rarely: a name is looked up before its let)
-                    del seen[name]
-                if name in props:
-                    del props[name]
-                syms = frozenset((local,))
-                writes[id(s)] = syms
-                # what _name gives for a read of it in this block (the usual next statement);
-                # its value symbols are syms itself (sets: acc.update reuses their hashes)
-                plain[name] = (syms, level, syms)
-                for fw in frame_writes:
-                    fw.update(syms)  # (add(local), with the hash syms keeps)
+            if s.__class__ is _Let:  # (most statements: here, without _stmt's dispatch)
+                self._let(s, env)
             else:
                 self._stmt(s, env)
+
+    def _let(self, s: ir.Let, env: _Env) -> None:
+        """A let: its value, then its local bound in ``env`` (_new_binding and
+        _record_write, inline: one per let)."""
+        self._expr(s.value, env)
+        m = self.m
+        bindings = m.bindings
+        uid = len(bindings)
+        name = s.name
+        level = len(self.frames) - 1
+        bindings.append(Binding(uid, "local", name, s, level))
+        m.uid_of[id(s)] = uid
+        local = ("local", uid)
+        env.bind(name, local)
+        syms = frozenset((local,))
+        m.writes[id(s)] = syms
+        # what _name gives for a read of it in this block (the usual next statement); its
+        # value symbols are syms itself (sets: acc.update reuses their hashes)
+        env.plain[name] = (syms, level, syms)
+        frame_writes = m.frame_writes
+        for f in self.frames:
+            frame_writes[id(f)].update(syms)
 
     def _new_binding(self, kind, name, node, **kw) -> Binding:
         b = Binding(len(self.m.bindings), kind, name, node, len(self.frames) - 1, **kw)
@@ -329,22 +315,8 @@ class _ModelBuilder:
 
     def _stmt(self, s: ir.Stmt, env: _Env) -> None:
         m = self.m
-        if s.__class__ is _Let:  # the most common statement: _new_binding etc. inline
-            self._expr(s.value, env)
-            bindings = m.bindings
-            uid = len(bindings)
-            name = s.name
-            bindings.append(Binding(uid, "local", name, s, len(self.frames) - 1))
-            m.uid_of[id(s)] = uid
-            local = ("local", uid)
-            env.bind(name, local)
-            syms = frozenset((local,))
-            m.writes[id(s)] = syms
-            # what _name gives for a read of it in this block (the usual next statement)
-            env.plain[name] = (syms, len(self.frames) - 1, syms)
-            frame_writes = m.frame_writes
-            for f in self.frames:
-                frame_writes[id(f)].add(local)
+        if s.__class__ is _Let:
+            self._let(s, env)
         elif isinstance(s, ir.Assign):
             self._expr(s.value, env)
             self._record_write(s, self._target(s.target, env))
