@@ -622,3 +622,16 @@ def test_scene_model_caches_change_nothing(name, monkeypatch):
     looked_up = _model_dump(L._ModelBuilder(ctx.program).build())
     assert cached == looked_up
     assert cached[1]  # (names were resolved at all)
+
+
+def test_let_bindings_are_whole_bindings():
+    # _ModelBuilder._let fills a local's Binding field by field (without the call of the
+    # class): each must equal the Binding the class itself makes, every field set
+    from ppme_analysis.passes.liveness import Binding, scene_model
+
+    ctx = check(scene("lennard_jones"), stop_after="units")
+    model = scene_model(ctx)
+    locals_ = [b for b in model.bindings if b.kind == "local"]
+    assert locals_
+    for b in locals_:
+        assert b == Binding(b.uid, "local", b.name, b.node, b.level)

@@ -144,7 +144,10 @@ class SceneModel:
     pvar_base: set = field(default_factory=set)
     # id(Let / Foreach / Reduction / Integrate) -> uid of the binding it introduces
     uid_of: dict[int, int] = field(default_factory=dict)
-    # id(Foreach / Integrate) -> every symbol written anywhere inside it
+    # id(Foreach / Integrate) -> every symbol written anywhere inside it, less the locals
+    # of the lets inside it: nothing the operators pass (the one reader) asks about can
+    # read one of them (a read of such a local comes after its let, inside the loop, and
+    # binds at that loop's level or deeper)
     frame_writes: dict[int, set] = field(default_factory=dict)
     # id(Assign / Let / Equation) -> the symbols it writes
     writes: dict[int, frozenset] = field(default_factory=dict)
@@ -212,7 +215,9 @@ class _ModelBuilder:
     def __init__(self, prog: ir.Program):
         self.m = SceneModel(prog)
         self.sym = self.m.sym  # (looked up for every name)
-        self.frames: list[ir.Node] = []  # enclosing loop frames (Foreach, Integrate)
+        # the enclosing loop frames (Foreach, Integrate), as their frame_writes sets (a
+        # write goes into each, without a look-up per frame)
+        self.frames: list[set] = []
         self.acc: set = set()  # what the expression being walked reads
         self.events: list = []  # its across-neighbour reads and operators, in pre-order
         self.whole = True  # False: the summary of that expression would be incomplete
@@ -281,26 +286,38 @@ class _ModelBuilder:
                 self._stmt(s, env)
 
     def _let(self, s: ir.Let, env: _Env) -> None:
-        """A let: its value, then its local bound in ``env`` (_new_binding and
-        _record_write, inline: one per let)."""
+        """A let: its value, then its local bound in ``env`` (_new_binding, env.bind and
+        _record_write, inline: one per let; frame_writes leaves its local out)."""
         self._expr(s.value, env)
         m = self.m
         bindings = m.bindings
         uid = len(bindings)
         name = s.name
         level = len(self.frames) - 1
-        bindings.append(Binding(uid, "local", name, s, level))
+        # Binding(uid, "local", name, s, level) without the call of the class (calling a
+        # Python __init__ through type() cost as much as the rest of this method)
+        b = _new_object(Binding)
+        b.uid = uid
+        b.kind = "local"
+        b.name = name
+        b.node = s
+        b.level = level
+        b.sets = ()
+        b.nlist = None
+        b.outer = None
+        bindings.append(b)
         m.uid_of[id(s)] = uid
         local = ("local", uid)
-        env.bind(name, local)
+        env.names[name] = local
+        if name in env.seen:
+            del env.seen[name]
+        if name in env.props:
+            del env.props[name]
         syms = frozenset((local,))
         m.writes[id(s)] = syms
         # what _name gives for a read of it in this block (the usual next statement); its
         # value symbols are syms itself (sets: acc.update reuses their hashes)
         env.plain[name] = (syms, level, syms)
-        frame_writes = m.frame_writes
-        for f in self.frames:
-            frame_writes[id(f)].update(syms)
 
     def _new_binding(self, kind, name, node, **kw) -> Binding:
         b = Binding(len(self.m.bindings), kind, name, node, len(self.frames) - 1, **kw)
@@ -310,8 +327,8 @@ class _ModelBuilder:
 
     def _record_write(self, stmt: ir.Node, syms: frozenset) -> None:
         self.m.writes[id(stmt)] = syms
-        for f in self.frames:
-            self.m.frame_writes[id(f)].update(syms)
+        for written in self.frames:
+            written.update(syms)
 
     def _stmt(self, s: ir.Stmt, env: _Env) -> None:
         m = self.m
@@ -328,8 +345,8 @@ class _ModelBuilder:
             self._expr(s.interval, env)
             self._block(s.body, _Env(env))
         elif isinstance(s, ir.Foreach):
-            self.frames.append(s)
-            m.frame_writes[id(s)] = set()
+            written = m.frame_writes[id(s)] = set()
+            self.frames.append(written)
             inner = _Env(env)
             if s.neighbours_of is not None:
                 outer = env_lookup(env, s.neighbours_of, m)
@@ -350,8 +367,8 @@ class _ModelBuilder:
             self._block(s.body, inner)
             self.frames.pop()
         elif isinstance(s, ir.Integrate):
-            self.frames.append(s)
-            m.frame_writes[id(s)] = set()
+            written = m.frame_writes[id(s)] = set()
+            self.frames.append(written)
             sets = (s.set,) if s.set in m.sets else ()
             b = self._new_binding("current", s.set, s, sets=sets)
             inner = _Env(env, bare=(s.set, b.uid) if sets else None)
@@ -768,6 +785,7 @@ class _ModelBuilder:
         return syms
 
 
+_new_object = object.__new__
 _BinOp, _Name, _Num, _Attr, _Call, _Let = ir.BinOp, ir.Name, ir.Num, ir.Attr, ir.Call, ir.Let
 _Unary, _Diff, _Reduction, _IfExp = ir.Unary, ir.Diff, ir.Reduction, ir.IfExp
 
