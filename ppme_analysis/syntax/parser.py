@@ -23,7 +23,9 @@ ours, for speed and for messages:
   the parse table gets a state for it that accepts what the LALR parser's state after
   the line accepts, and a run of lets in one block is added to the block's list directly
   (``_let_lane``; the lexer does that itself for the lets after the first, with no token
-  and no trip through the driver). A line with anything else (a type, a unit, ∇ ∂ √, a
+  and no trip through the driver); where another let follows directly at the same
+  indentation, one regex match reads the newline, that ``let`` and its header with the
+  end of the line before (``next_let``). A line with anything else (a type, a unit, ∇ ∂ √, a
   reduction, a bracket left open at the end of the line, any error) goes the usual way.
 
 The hot path (a token, a reduction, a node each cost a few microseconds, and a long
@@ -409,12 +411,12 @@ class PpmeLexer:
             if typ == "LET" and let_read is not None and line_tokens == 1 and not opened:
                 # a let statement: the rest of the line may be read whole, and the
                 # statement given to the parser as one token carrying its Let node
-                got = let_read(text, nxt, line, line_start)
+                indent = text[line_start:pos]  # (this line's: the block's indentation)
+                got = let_read(text, nxt, line, line_start, indent)
                 if got is not None:
                     lane = None  # the block's list of statements, while the lets go straight in
-                    indent = text[line_start:pos]  # (this line's: the block's indentation)
                     while True:
-                        name, node, held = got
+                        name, node, held, header = got
                         end_col = node.span.end_col
                         let = _Let_at(name, None, node, line, col, end_col)
                         if lane is not None:
@@ -428,15 +430,23 @@ class PpmeLexer:
                         # another `let` on the next line, at the same indentation (no
                         # INDENT or DEDENT between): its newline is taken here, then the
                         # statement is read as this one was
-                        s_nl, e_nl = held.span(_NL)
-                        if let_next is None or let_next(text, e_nl) is None:
-                            break
-                        k = text.rfind("\n", s_nl, e_nl)  # (the indentation: blanks after it)
-                        if text[k + 1 : e_nl] != indent:  # (the same text is the same width)
-                            if e_nl - k - 1 + 7 * text.count("\t", k, e_nl) != levels[-1]:
+                        if header is not None:
+                            # (directly on the next line, with this indentation: the
+                            # reader has read its newline and header already)
+                            next_line = line + 1
+                            k = header.start(1) - 1  # (the newline)
+                            e_nl = header.end(1)  # (the `let`)
+                        else:
+                            # (after blank lines or comments, or other blanks of the same width)
+                            s_nl, e_nl = held.span(_NL)
+                            if let_next is None or let_next(text, e_nl) is None:
                                 break
-                        next_line = line + (1 if k == s_nl else text.count("\n", s_nl, e_nl))
-                        got = let_read(text, e_nl + 3, next_line, k + 1)
+                            k = text.rfind("\n", s_nl, e_nl)  # (the indentation: blanks after it)
+                            if text[k + 1 : e_nl] != indent:  # (the same text is the same width)
+                                if e_nl - k - 1 + 7 * text.count("\t", k, e_nl) != levels[-1]:
+                                    break
+                            next_line = line + (1 if k == s_nl else text.count("\n", s_nl, e_nl))
+                        got = let_read(text, e_nl + 3, next_line, k + 1, indent, header)
                         if got is None:
                             held = None  # (the usual way, from that `let`)
                             break
@@ -1722,6 +1732,10 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
     # name and its "(" are one match
     find_tokens = re.compile(rf"([ \t\f]*+)(?:({_WORD_RE})(\()?|({_NUMBER_RE}|{_PUNCT_RE}|{_STRING_RE}|{_SUPERSCRIPT_RE}))").findall
     match_token = _TOKEN.match
+    # the text of a line from a position up to its end, as the readers give it to findall:
+    # up to a comment, a "\r" or the newline (a "\r" not before the newline leaves a
+    # statement to the LALR parser, as the newline token must follow its last token)
+    rest_of_line = re.compile(r"[^\n#\r]*+").match
     END_OF_LINE = ("", "", "", "")
     # The typing tables, keyed by the token read last as ``expression`` knows it: a
     # symbol by its text (no look-up of its terminal per token), the rest by terminal
@@ -1762,11 +1776,13 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
     Name, Num, Attr, BinOp, Unary, Cond, Call = _Name_at, _Num_at, _Attr_at, _BinOp_at, _Unary_at, _IfExp_at, _Call_at
     reduce_operators = _reduce_operators
 
-    def expression(text, line, ls, prev, start):
-        """The expression (and the newline after it) whose text starts at ``start`` on
-        ``line`` (``ls`` + 1 is the index of the line's first character); ``prev`` types
-        its first token (first_typing). Returns (node, the newline's token regex match)
-        or None.
+    def expression(text, line, ls, prev, start, eol):
+        """The expression whose text runs from ``start`` to ``eol`` (the end of the line:
+        a comment, a "\\r" or the newline; see rest_of_line) on ``line`` (``ls`` + 1 is the
+        index of the line's first character); ``prev`` types its first token
+        (first_typing). Returns the node or None. The caller checks that the newline
+        token follows where its last token ends (``ls`` + its span's end column): then no
+        character was skipped.
 
         One pass over the tokens: each is typed as PpmeLexer would type it (the first in
         the state it is read in, the others from the token before, as
@@ -1782,13 +1798,7 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
         attr_ok = False  # the last operand is a primary (it may take .name)
         # The tokens up to the end of the line (before a comment), all at once: findall
         # skips what no token matches, so the positions (the sum of the lengths) are
-        # checked at the end, where the newline token must follow.
-        eol = text.find("\n", start)
-        hash_at = text.find("#", start, eol)
-        if hash_at >= 0:
-            eol = hash_at
-        elif text[eol - 1] == "\r":
-            eol -= 1
+        # checked at the end (by the caller), where the newline token must follow.
         tokens = iter(find_tokens(text, start, eol))
         col = start - ls  # the column after the last token read (every token is on `line`)
         try:
@@ -1988,13 +1998,9 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
                 node = Cond(cond, then, node, line, then.span.col, col)
             if frames:
                 return None
-            # no character was skipped: the newline token is next
-            m = match_token(text, col + ls)
-            if m is None or m.lastindex != _NL:
-                return None
             if eol - start > limit and (eol - start > 4000 or not _depth_at_most(node, MAX_EXPR_DEPTH)):
                 return None  # (each token is a character at least, and makes 3 nodes at most)
-            return node, m
+            return node  # (its span ends at col)
         except (_Bail, ValueError):  # a number out of range, a malformed operator: the LALR parser's
             return None
 
@@ -2017,18 +2023,42 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
             if act is not None:
                 row["let!"] = let_done if type(act) is int else act
 
-        # after `let`, the tokens NAME (any word) and "=" (not "=="), as the lexer reads them
-        let_header = re.compile(rf"[ \t\f]*+({_WORD_RE})[ \t\f]*+=(?!=)").match
+        # after `let`, the tokens NAME (any word) and "=" (not "=="), as the lexer reads
+        # them (group 2), then the rest of the line (group 3; as rest_of_line)
+        let_header = re.compile(rf"()[ \t\f]*+({_WORD_RE})[ \t\f]*+=(?!=)([^\n#\r]*+)").match
+        # the same for the next line, with the end of this one, where the next line is a
+        # let: the newline token PpmeLexer reads there (one newline and the indentation,
+        # group 1, as a `let` follows), then `let`, which it types LET after a let
+        # statement (let_next), and the same groups as let_header. One match instead of
+        # the newline's, `let`'s, the header's and a search for the end of the line.
+        next_let = re.compile(
+            rf"[ \t\f]*+\r?\n([\t ]*+)let(?![^\W{_SUPERSCRIPTS}])[ \t\f]*+({_WORD_RE})[ \t\f]*+=(?!=)([^\n#\r]*+)").match
+        if LET not in rows[let_done]:  # pragma: no cover - (then `let` is a name there)
+            next_let = lambda text, pos: None  # noqa: E731
 
-        def read_let(text, pos, line, line_start):
+        def read_let(text, pos, line, line_start, indent, header=None):
             """``NAME = expr`` and its newline, from ``pos`` (just after ``let``) on
-            ``line``. Returns (the Let's name, its expression, the newline's token regex
-            match) or None."""
-            m = let_header(text, pos)
+            ``line``, whose indentation is ``indent`` (``header``: the next_let match
+            that read this line's header with the line before). Returns (the Let's name,
+            its expression, the newline's token regex match, None), or where a let
+            follows on the next line with the same indentation, (name, expression, None,
+            the next_let match of its header); None when the statement is not read."""
+            m = let_header(text, pos) if header is None else header
             if m is None:
                 return None
-            got = expression(text, line, line_start - 1, let_first, m.end())
-            return None if got is None else (m.group(1), got[0], got[1])
+            start, eol = m.span(3)
+            ls = line_start - 1
+            node = expression(text, line, ls, let_first, start, eol)
+            if node is None:
+                return None
+            end = node.span.end_col + ls  # (where its last token ends)
+            after = next_let(text, end)
+            if after is not None and after.group(1) == indent:
+                return m.group(2), node, None, after
+            nl = match_token(text, end)
+            if nl is None or nl.lastindex != _NL:
+                return None  # (a character no token matches was skipped)
+            return m.group(2), node, nl, None
 
         out.update(let_read=read_let, let_done=let_done)
 
@@ -2086,10 +2116,13 @@ def _statement_fast_path(rows: list, keywords: dict, punct: dict, analysis: dict
         key = op_first.get(op)
         if key is None:
             return None
-        got = expression(text, line, ls, key, m.end())
-        if got is None:
+        start = m.end()
+        node = expression(text, line, ls, key, start, rest_of_line(text, start).end())
+        if node is None:
             return None
-        node, nl = got
+        nl = match_token(text, node.span.end_col + ls)
+        if nl is None or nl.lastindex != _NL:
+            return None  # (a character no token matches was skipped)
         sp, vs = target.span, node.span
         return ir.Assign(target, op, node, span=mkspan(sp.line, sp.col, vs.end_line, vs.end_col)), nl
 
