@@ -712,3 +712,42 @@ def test_lookup_keeps_answers_but_not_errors(fresh_db):
     for _ in range(2):  # an unusable name raises on every look-up, not only the first
         with pytest.raises(unitdb.UnitError, match="unknown unit 'zorkmid'"):
             fresh_db.lookup("zorkmid")
+
+
+_PROPERTY_READS = """\
+module m
+param dt: [s] = 1
+domain box = [0, 1] x [0, 1] [m] periodic
+particles c on grid(4, 4) in box:
+    U: scalar [1] = 1
+    V: scalar [m] = 0
+let q = 2
+timeloop step dt for 1:
+    foreach p in c:
+        let p2 = p
+        let a = p.U + q.U + c.U + p2.U + time.U + p.pos.U + p.V
+        p.U = a
+"""
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parent.parent / "examples").rglob("*.ppme"))
+                         + [None], ids=lambda p: p.name if p else "odd-property-reads")
+def test_a_property_symbol_sits_on_p_dot_name_of_a_particle_variable(path):
+    # units' inline p.U path trusts this of resolve: an Attr gets a property's symbol only
+    # when its base is a Name resolved to a particle variable and the Attr names that
+    # property (other reads, as in the odd program, take units' full checks)
+    from ppme_analysis import ir
+    from ppme_analysis.pipeline import check
+
+    text = path.read_text(encoding="utf-8", errors="replace") if path else _PROPERTY_READS
+    ctx = check(text, stop_after="resolve")
+    reads = 0
+    for node in ctx.program.walk() if ctx.program else ():
+        sym = node.ann.get("symbol") if type(node) is ir.Attr else None
+        if sym is not None and sym.kind == "property":
+            reads += 1
+            base = node.value
+            assert type(base) is ir.Name and node.attr == sym.name, node
+            assert base.ann["symbol"].kind == "particle-var", node
+    if path is None or path.parent.name == "examples":
+        assert reads >= 1

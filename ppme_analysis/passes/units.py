@@ -665,7 +665,10 @@ class _Inference:
         self.checks: list[Check] = []
         self.terms: dict[int, object] = {}  # id(expr) -> term
         self.pending_nodes: list = []  # evaluated exprs whose term is not a plain Dim yet
-        self._symcache: dict[int, object] = {}  # id(Symbol) -> term (symbols outlive the pass)
+        # Symbol -> term. Keyed by the symbol itself (a Symbol hashes by identity, in C), so
+        # a hit compares keys by identity and reads no other object; with id() keys every
+        # hit also compared the int stored in the entry, a cold object (~3 % of the pass)
+        self._symcache: dict = {}
         self.params: dict[str, object] = {}
         self.param_nodes: dict[str, ir.Param] = {}
         self.props: dict[tuple[str, str], object] = {}
@@ -697,7 +700,7 @@ class _Inference:
         self._unit_nodes: list = []  # keeps the ids of _udims alive
         self._lists: tuple = ([], [], [])  # what _eval collects while it walks (see there)
         self._mixes = 0  # how many + and - met two units or an unknown (see _ev)
-        self._propcache: dict[int, object] = {}  # id(property Symbol) -> term of p.U
+        self._propcache: dict = {}  # property Symbol -> term of p.U (keyed as _symcache)
 
     # ------------------------------------------------------------------ entry
 
@@ -1117,7 +1120,7 @@ class _Inference:
         sym = s.ann.get("symbol")
         if sym is not None and sym.kind == "local" and sym.node is s:
             # from here on every read of this local has the let's term (_symbol_term)
-            self._symcache[id(sym)] = term
+            self._symcache[sym] = term
 
     def _target_label(self, e) -> str:
         return self._text(e)
@@ -1255,8 +1258,8 @@ class _Inference:
             for k in kids:
                 kc = type(k)
                 if kc is _Name:
-                    # (id(None) is no key: a name without a symbol misses too)
-                    r = symcache.get(id(sym := k.ann.get("symbol")))
+                    # (None is no key: a name without a symbol misses too)
+                    r = symcache.get(sym := k.ann.get("symbol"))
                     if r is None:
                         r = self._name_term(k, sym)
                 elif kc is _Num and k.unit is None:
@@ -1267,13 +1270,13 @@ class _Inference:
                         continue
                     r = ANY
                 elif kc is _Attr and (sym := k.ann.get("symbol")) is not None and sym.kind == "property":
-                    # _property_term's cached p.U inline (most property reads)
-                    base = k.value
-                    r = None
-                    if k.attr == sym.name and type(base) is _Name:
-                        bsym = base.ann.get("symbol")
-                        if bsym is not None and bsym.kind == "particle-var":
-                            r = self._propcache.get(id(sym))
+                    # _property_term's cached p.U inline (most property reads). resolve puts
+                    # a property's symbol on an Attr only when the base is a Name it resolved
+                    # to a particle variable (Resolver.attr and its inline copy in _expr), so
+                    # the base p is not read again here: p's node and ann stay untouched
+                    # (~4 % of the pass, whose cost is mostly in reading cold nodes). The
+                    # first read of each property goes through _property_term's full checks.
+                    r = self._propcache.get(sym) if k.attr == sym.name else None
                     if r is None:
                         r = self._property_term(k, sym)
                 else:
@@ -1352,7 +1355,7 @@ class _Inference:
         """The term of a name or a number, recorded."""
         if type(node) is _Name:
             sym = node.ann.get("symbol")
-            r = self._symcache.get(id(sym)) if sym is not None else None
+            r = self._symcache.get(sym) if sym is not None else None
             if r is None:
                 r = self._name_term(node, sym)
         else:
@@ -1371,14 +1374,14 @@ class _Inference:
         if node.attr == sym.name and base.__class__ is _Name:
             bsym = base.ann.get("symbol")
             if bsym is not None and bsym.kind == "particle-var":
-                r = self._propcache.get(id(sym))
+                r = self._propcache.get(sym)
                 if r is not None:
                     return r
                 if sym.owner:
                     r = self.props.get((sym.owner, node.attr))
                     if r is not None:
                         self._mark_used(r)
-                        self._propcache[id(sym)] = r
+                        self._propcache[sym] = r
                         return r
         return self._attr(node)
 
@@ -1393,7 +1396,7 @@ class _Inference:
             return self._name(node)
         r = self._name(node)
         if sym is not None:
-            self._symcache[id(sym)] = r
+            self._symcache[sym] = r
         return r
 
     def _walk(self, root, expect, root_in_sum: bool, sums: list, ifs: list, direct: list):
@@ -1423,11 +1426,11 @@ class _Inference:
                         self.particle_vars.pop()
             elif c is Name:  # leaves: no second visit
                 sym = node.ann.get("symbol")
-                r = symcache.get(id(sym)) if sym is not None else None
+                r = symcache.get(sym) if sym is not None else None
                 if r is None:
                     r = self._name(node)
                     if sym is not None and sym.kind != "local":
-                        symcache[id(sym)] = r
+                        symcache[sym] = r
             elif c is Num:
                 r = rule(node)
             else:
