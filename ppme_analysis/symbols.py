@@ -3,7 +3,8 @@
 The ``resolve`` pass builds one ``SymbolTable`` per program (``ctx.facts["resolve"]``) and
 puts the ``Symbol`` a name refers to in ``node.ann["symbol"]``. Later passes and tools read
 it: ``types`` and ``units`` look up declarations, the language server answers hover,
-go-to-definition (``Symbol.span``) and find-references (``Symbol.refs``).
+go-to-definition (``Symbol.span``) and find-references (``Symbol.refs``, filled when first
+read).
 
 Namespaces. Global value names (params, particle sets, neighbour lists, domains, contact
 variables, extern functions) share one namespace; user units (``unit lj_sigma = ...``) have
@@ -58,7 +59,9 @@ class Symbol:
     ``span`` is the span of the name itself where it is declared. ``type`` is filled by
     ``resolve`` where the declaration states it and by ``types`` where it is inferred
     (locals, params without a kind). ``owner`` is the set of a property, the neighbour list
-    of a contact variable; ``sets`` the sets a loop variable ranges over.
+    of a contact variable; ``sets`` the sets a loop variable ranges over. ``refs`` and
+    the span of a local or a ``foreach`` variable are found when first read (see
+    ``__getattr__``).
     """
 
     name: str
@@ -70,6 +73,22 @@ class Symbol:
     sets: tuple[str, ...] = ()
     builtin: object = None  # the builtins.Builtin record for kind == BUILTIN
     refs: list[ir.Span] = field(default_factory=list)  # every use, for find-references
+
+    def __getattr__(self, name: str):
+        # Reached only for an attribute the instance lacks. The symbols resolve makes have
+        # no ``refs`` (and a local or loop variable no ``span``) until asked for: the pass
+        # keeps where it found each name in ``_uses`` (resolve.Uses), and turns that into
+        # the lists only when a tool (the language server) reads them, not in every lint
+        # run.
+        uses = self.__dict__.get("_uses")
+        if uses is not None:
+            if name == "refs":
+                uses.fill_refs()
+                return self.__dict__.setdefault("refs", [])  # (a symbol never used: none)
+            if name == "span":
+                span = self.span = uses.span_of(self)
+                return span
+        raise AttributeError(f"'Symbol' object has no attribute '{name}'")
 
     @property
     def kind_word(self) -> str:
@@ -88,27 +107,55 @@ class Symbol:
         return f"<Symbol {self.kind} {self.name}{where} {self.type}>"
 
 
+# ``span``'s default stays in the generated __init__; without the class attribute a missing
+# span (a local's, found when first read) reaches __getattr__, and reads of a present one
+# are plain instance loads.
+del Symbol.span
+
+
 _new_object = object.__new__
 
 
 def new_symbol(name: str, kind: str, node: ir.Node | None = None, type: Type | None = None,
-               span: ir.Span = ir.NOSPAN, owner: str | None = None, sets: tuple[str, ...] = (),
-               builtin: object = None) -> Symbol:
+               span: ir.Span | None = ir.NOSPAN, owner: str | None = None, sets: tuple[str, ...] = (),
+               builtin: object = None, uses=None) -> Symbol:
     """``Symbol(name, kind, node, type, span, owner, sets, builtin)`` for resolve's hot
     paths (a symbol per ``let``, the builtins of every run): calling the class goes
     through the type's init slot to the generated ``__init__`` and costs about twice
     setting the fields here, in the same order (so the instance is laid out as
-    ``__init__`` lays it out)."""
+    ``__init__`` lays it out). With ``uses`` (resolve's record of the program's names)
+    the symbol's ``refs`` come from that record when first read (see ``__getattr__``),
+    and so does its span if ``span`` is None (a loop variable's)."""
     sym = _new_object(Symbol)
     sym.name = name
     sym.kind = kind
     sym.node = node
     sym.type = type
-    sym.span = span
+    if span is not None or uses is None:
+        sym.span = span if span is not None else ir.NOSPAN
     sym.owner = owner
     sym.sets = sets
     sym.builtin = builtin
-    sym.refs = []
+    if uses is None:
+        sym.refs = []
+    else:
+        sym._uses = uses
+    return sym
+
+
+def new_local(name: str, node: ir.Node, uses) -> Symbol:
+    """The symbol of a ``let``: ``new_symbol(name, LOCAL, node, uses=uses)`` whose span
+    (of the name after ``let``) ``uses`` finds when first read: lint runs never read it,
+    and finding it for every let was a tenth of resolve."""
+    sym = _new_object(Symbol)
+    sym.name = name
+    sym.kind = LOCAL
+    sym.node = node
+    sym.type = None
+    sym.owner = None
+    sym.sets = ()
+    sym.builtin = None
+    sym._uses = uses
     return sym
 
 

@@ -794,3 +794,39 @@ def test_finding_a_word_after_words_is_what_the_search_finds(before, words, seps
         *lead, word = words
         assert index.find(span, word, after=tuple(lead), nth=nth) == \
             index.search(span, word, after=tuple(lead), nth=nth)
+
+
+@pytest.mark.parametrize("name", ["gray_scott", "lennard_jones", "dem_avalanche"])
+def test_refs_are_every_use_of_the_name(name):
+    # Symbol.refs (made from resolve's log of uses when first read): every span of a
+    # symbol's refs holds its name in the source, and every Name, p.U and call the tree
+    # annotates with the symbol is among them
+    text = (EXAMPLES / f"{name}.ppme").read_text()
+    lines = text.splitlines()
+    ctx = run(text)
+    expected: dict[int, set] = {}
+    symbols = {}
+
+    def use(sym, line, col, end_col):
+        symbols[id(sym)] = sym
+        expected.setdefault(id(sym), set()).add((line, col, line, end_col))
+
+    for node in ctx.program.walk():
+        sp = node.span
+        if isinstance(node, ir.Name) and "symbol" in node.ann:
+            use(node.ann["symbol"], sp.line, sp.col, sp.end_col)
+        elif isinstance(node, ir.Attr) and "symbols" in node.ann:
+            for prop in node.ann["symbols"]:
+                use(prop, sp.end_line, sp.end_col - len(node.attr), sp.end_col)
+        elif isinstance(node, ir.Call) and "symbol" in node.ann:
+            use(node.ann["symbol"], sp.line, sp.col, sp.col + len(node.func))
+    assert len(symbols) > 10
+    for key, sym in symbols.items():
+        refs = {(r.line, r.col, r.end_line, r.end_col) for r in sym.refs}
+        assert expected[key] <= refs, sym
+        for line, col, _, end_col in refs:
+            assert lines[line - 1][col - 1:end_col - 1] == sym.name, (sym, line, col)
+        # and the declaration's own span (a local's is found when first read)
+        if sym.node is not None:
+            sp = sym.span
+            assert lines[sp.line - 1][sp.col - 1:sp.end_col - 1] == sym.name, sym

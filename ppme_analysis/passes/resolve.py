@@ -578,7 +578,7 @@ _WORDS: dict[str, re.Pattern] = {}
 
 
 _make_span = ir.new_span
-_new_symbol = S.new_symbol
+_new_local = S.new_local
 
 
 def _is_word(w: str) -> bool:
@@ -632,6 +632,77 @@ def suggest(word: str, candidates) -> str | None:
 def is_module_name(s: str) -> bool:
     parts = s.split(".")
     return bool(s) and all(p.isidentifier() and not keyword.iskeyword(p) for p in parts)
+
+
+class Uses:
+    """Where resolve found the program's names, in the order it found them: what
+    ``Symbol.refs`` are made of when first read (``fill_refs``), and what finds a
+    local's span (``span_of``).
+
+    Only the language server reads refs (find-references, rename, hover, symbol_at), so a
+    lint run need not append a span to a list per use, nor build the spans of ``U`` in
+    ``p.U`` and of ``sqrt`` in ``sqrt(x)``. The common uses are kept as their nodes,
+    whose ``ann`` says what they mean: a ``Name`` is its ``ann["symbol"]`` at its span; an
+    ``Attr`` (``p.U`` of a loop variable) is ``p`` 's symbol at ``p``, then each of its
+    ``ann["symbols"]`` at ``U``; a ``Call`` is its ``ann["symbol"]`` at the function's
+    name; a ``Foreach`` its ``ann["set_symbol"]`` at the set's name. Any other use is a
+    pair (symbol, span). Each symbol's refs come out in the order the uses were found, as
+    when they were appended as found. (Not read during the pass: the log is complete only
+    at its end.)
+    """
+
+    __slots__ = ("log", "src", "filled")
+
+    def __init__(self, src: SourceIndex) -> None:
+        self.log: list = []
+        self.src = src
+        self.filled = False
+
+    def span_of(self, sym: S.Symbol) -> ir.Span:
+        """The span of a local's or a loop variable's name: after ``let`` in the ``Let``,
+        after ``foreach`` in the ``Foreach`` that declares it."""
+        node = sym.node
+        return self.src.find_after_keyword(node.span, "let" if isinstance(node, ir.Let) else "foreach", sym.name)
+
+    def span_at(self, loop: ir.Foreach) -> ir.Span:
+        """The span of the set's name in ``foreach p in SET``."""
+        return self.src.find(loop.span, loop.set or "", after=("foreach", loop.var, "in"))
+
+    def fill_refs(self) -> None:
+        """Give every symbol of the run the refs the log holds (once, after resolve: the
+        log is complete then). Each symbol gets its whole list at once, so a reader in
+        another thread never sees part of one (at worst it fills them again, the same)."""
+        if self.filled:
+            return
+        found: dict[int, tuple[S.Symbol, list[ir.Span]]] = {}
+
+        def add(sym: S.Symbol, span: ir.Span) -> None:
+            got = found.get(id(sym))
+            if got is None:
+                found[id(sym)] = (sym, [span])
+            else:
+                got[1].append(span)
+
+        for entry in self.log:
+            c = type(entry)
+            if c is tuple:
+                add(*entry)
+            elif c is _Name:
+                add(entry.ann["symbol"], entry.span)
+            elif c is _Attr:
+                base = entry.value
+                add(base.ann["symbol"], base.span)
+                span = attr_span(entry)
+                for prop in entry.ann["symbols"]:
+                    add(prop, span)
+            elif c is _Call:
+                add(entry.ann["symbol"], func_span(entry))
+            else:  # a Foreach: its set
+                add(entry.ann["set_symbol"], self.span_at(entry))
+        for sym, refs in found.values():
+            sym.refs = refs
+        self.filled = True
+        self.log = []  # (the lists hold it all now)
 
 
 class _Look:
@@ -694,7 +765,8 @@ class ResolvePass(Pass):
             r = Resolver(ctx)
             ctx.facts["resolve"] = r.table
             r.run()
-            del r  # its working tables (the source's lines, ...) go while the collector is off
+            del r  # its working tables go while the collector is off (the source index
+            # stays: the symbols' Uses find refs and spans in it when asked)
 
 
 class Resolver:
@@ -703,13 +775,16 @@ class Resolver:
         self.src = SourceIndex(ctx.source)
         self.table = S.SymbolTable()
         self._add_symbol = self.table.symbols.append
+        # where each name was found, for Symbol.refs (see Uses); _log records one use
+        self.uses = uses = Uses(self.src)
+        self._log = uses.log.append
         self._top_look: _Look | None = None  # see expr()
         self.param_index: dict[int, int] = {}  # id(param symbol) -> declaration index
         self.set_decls: dict[str, ir.ParticleSet] = {}
         self.nlist_decls: dict[str, ir.Neighbours] = {}
         for b in B.BUILTINS.values():
             typ = B.name_type(b) if b.kind == B.NAME else T.FUNCTION_T
-            self.table.add(self.table.builtins, S.new_symbol(b.name, S.BUILTIN, None, typ, builtin=b))
+            self.table.add(self.table.builtins, S.new_symbol(b.name, S.BUILTIN, None, typ, builtin=b, uses=uses))
         # one (prop,) tuple per property for ann["symbols"] of p.U: fewer objects to track
         self._one_symbol: dict[int, tuple] = {}
         # looked up for every name (find)
@@ -774,7 +849,7 @@ class Resolver:
             ir.Extern: S.EXTERN,
         }.get(type(d))
         if isinstance(d, ir.UnitDef):
-            sym = S.Symbol(d.name, S.UNIT, node=d, span=self.src.find(d.span, d.name, after=("unit",)))
+            sym = S.new_symbol(d.name, S.UNIT, d, None, self.src.find(d.span, d.name, after=("unit",)), uses=self.uses)
             first = t.units.get(d.name)
             if first is not None:
                 self.dup(sym.span, "unit", d.name, first.span)
@@ -787,7 +862,7 @@ class Resolver:
             return
         keyword_of = {S.PARAM: "param", S.DOMAIN: "domain", S.SET: "particles", S.NLIST: "neighbours",
                       S.CONTACT: "contact", S.EXTERN: "extern"}[kind]
-        sym = S.Symbol(d.name, kind, node=d, span=self.src.find(d.span, d.name, after=(keyword_of,)))
+        sym = S.new_symbol(d.name, kind, d, None, self.src.find(d.span, d.name, after=(keyword_of,)), uses=self.uses)
         if kind == S.PARAM:
             sym.type = T.from_spec(d.type, t.dim, default=None)
             if sym.type is None and d.value is None:
@@ -822,11 +897,11 @@ class Resolver:
         dim = self.domain_dims.get(d.domain, self.table.dim)
         props: dict[str, S.Symbol] = {}
         self.table.properties[d.name] = props
-        props["pos"] = S.Symbol("pos", S.PROPERTY, type=T.vector(dim), owner=d.name)
-        props["id"] = S.Symbol("id", S.PROPERTY, type=T.INTEGER_T, owner=d.name)
+        props["pos"] = S.new_symbol("pos", S.PROPERTY, type=T.vector(dim), owner=d.name, uses=self.uses)
+        props["id"] = S.new_symbol("id", S.PROPERTY, type=T.INTEGER_T, owner=d.name, uses=self.uses)
         for p in d.props:
             span = self.src.find(p.span, p.name)
-            sym = S.Symbol(p.name, S.PROPERTY, node=p, span=span, owner=d.name)
+            sym = S.new_symbol(p.name, S.PROPERTY, p, None, span, owner=d.name, uses=self.uses)
             sym.type = T.from_spec(p.type, dim, default=None)
             if sym.type is None and p.init is None:
                 sym.type = T.SCALAR_T
@@ -881,22 +956,26 @@ class Resolver:
             self.report(InvalidExternModule, self.src.find(d.span, '"' + d.module + '"') if d.module else d.span,
                         id=d.name, module=d.module, hint=hint)
 
-    def global_ref(self, name: str, kind: str, span: ir.Span, what: str, quiet: bool = False) -> S.Symbol | None:
-        """A name written where a declaration of ``kind`` is expected (``foreach p in c``)."""
+    def global_ref(self, name: str, kind: str, span: ir.Span | None, what: str, quiet: bool = False,
+                   use: ir.Node | None = None) -> S.Symbol | None:
+        """A name written where a declaration of ``kind`` is expected (``foreach p in c``).
+        ``span`` is where; or None with ``use``, the node that says where (see Uses)."""
         if not name:
             return None  # a part the parser could not read: reported as a syntax error
         sym = self.table.globals.symbols.get(name)
+        if sym is not None and sym.kind == kind:
+            self._log((sym, span) if use is None else use)
+            return sym
+        if span is None:
+            span = self.uses.span_at(use)
         if sym is None:
             if not quiet:
                 cands = [s.name for s in self.table.of_kind(kind)]
                 self.undefined(span, name, what, cands)
             return None
-        if sym.kind != kind:
-            if not quiet:
-                self.report(WrongKindOfName, span, id=name, what=sym.kind_word, expected=f"not a {what}")
-            return None
-        sym.refs.append(span)
-        return sym
+        if not quiet:
+            self.report(WrongKindOfName, span, id=name, what=sym.kind_word, expected=f"not a {what}")
+        return None
 
     def undefined(self, span: ir.Span, name: str, what: str, candidates) -> None:
         best = suggest(name, candidates)
@@ -931,18 +1010,18 @@ class Resolver:
         if value is not None:
             self._expr(value, look, 0)
         name = s.name
-        span = self.src.find_after_keyword(s.span, "let", name)
-        sym = _new_symbol(name, _LOCAL, s, None, span)
-        typ = s.type
-        if typ is not None and typ.kind is not None:
-            sym.type = T.from_spec(typ, self.table.dim)
         block_symbols = look.symbols
         first = block_symbols.get(name)
         if first is not None:
+            span = self.src.find_after_keyword(s.span, "let", name)
             self.report(DuplicateDefinition, span, what=first.kind_word, id=name, owner=" in this block",
                         first=f"first defined at line {first.span.line or '?'}")
             s.ann["symbol"] = first
             return
+        sym = _new_local(name, s, self.uses)  # (its span is found if ever read)
+        typ = s.type
+        if typ is not None and typ.kind is not None:
+            sym.type = T.from_spec(typ, self.table.dim)
         block_symbols[name] = sym
         self._add_symbol(sym)
         s.ann["symbol"] = sym
@@ -1034,13 +1113,12 @@ class Resolver:
                     return
 
     def foreach(self, s: ir.Foreach, w: Where) -> None:
-        var_span = self.src.find_after_keyword(s.span, "foreach", s.var)
         inner = _replace(w, in_loop=w.in_loop or w.integrate is not None)
         sets: tuple[str, ...] = ()
         quiet = False
         if s.neighbours_of is None:
-            set_sym = self.global_ref(s.set or "", S.SET, self.src.find(s.span, s.set or "", after=("foreach", s.var, "in")),
-                                      "particle set")
+            # the set's span is found from the loop (Uses.span_at) if reported or asked for
+            set_sym = self.global_ref(s.set or "", S.SET, None, "particle set", use=s)
             if set_sym is not None:
                 sets = (set_sym.name,)
                 s.ann["set_symbol"] = set_sym
@@ -1055,7 +1133,8 @@ class Resolver:
             else:
                 quiet = True
         scope = self.table.new_scope("foreach", w.scope, s)
-        var = S.Symbol(s.var, S.PARTICLE_VAR, node=s, span=var_span, type=T.particle(sets), sets=sets)
+        # (its span, of the name after `foreach`, is found if ever read: Uses.span_of)
+        var = S.new_symbol(s.var, S.PARTICLE_VAR, s, T.particle(sets), None, sets=sets, uses=self.uses)
         if quiet:
             var.sets = ()  # its properties cannot be checked; stay silent about them
         self.table.add(scope, var)
@@ -1071,7 +1150,7 @@ class Resolver:
         if psym is None:
             self.unresolved(pname, p_span, w)
             return None
-        psym.refs.append(p_span)
+        self._log((psym, p_span))
         if psym.kind != S.PARTICLE_VAR:
             self.report(NeighboursOfNonParticle, p_span, id=pname, what=psym.kind_word)
             return None
@@ -1155,7 +1234,7 @@ class Resolver:
                     else:
                         self.report(UnknownProperty, span, where=f"set '{w.integrate}'", prop=s.target, hint=hint)
             else:
-                prop.refs.append(span)
+                self._log((prop, span))
                 s.ann["symbol"] = prop
                 if prop.name in B.READ_ONLY_PROPERTIES:
                     self.report(AssignmentToReadOnly, span, what="built-in property", id=prop.name,
@@ -1234,7 +1313,7 @@ class Resolver:
 
     def use(self, node: ir.Node, sym: S.Symbol, span: ir.Span) -> None:
         node.ann["symbol"] = sym
-        sym.refs.append(span)
+        self._log((sym, span))
 
     def check_contact(self, sym: S.Symbol, span: ir.Span, w: Where) -> None:
         if sym.owner not in w.nlists and not w.quiet:
@@ -1249,7 +1328,7 @@ class Resolver:
         kind = sym.kind
         if kind in _PLAIN_VALUES and (kind != S.PARAM or w.param_index is None):
             node.ann["symbol"] = sym
-            sym.refs.append(node.span)
+            self._log(node)  # (a Name entry: its symbol at its span)
             if look is not None:
                 look.plain[node.id] = sym
             return
@@ -1315,11 +1394,10 @@ class Resolver:
                 return True
             return False
         base.ann["symbol"] = sym
-        sym.refs.append(base.span)
         sets = sym.sets
         if not sets:
+            self._log((sym, base.span))
             return True  # the loop's set is unknown: reported at the loop
-        span = attr_span(node)
         if len(sets) == 1:  # the usual p.U: one set, which has it
             prop = self.table.properties.get(sets[0], _NO_PROPS).get(node.attr)
             if prop is not None:
@@ -1329,7 +1407,7 @@ class Resolver:
                 ann = node.ann
                 ann["symbol"] = prop
                 ann["symbols"] = one
-                prop.refs.append(span)
+                self._log(node)  # (an Attr entry: p, then U of each of ann["symbols"])
                 if look is not None:
                     props = look.loop_vars.get(base.id)
                     if props is None:
@@ -1337,12 +1415,13 @@ class Resolver:
                     props[node.attr] = (sym, prop, one)
                 return True
         where = f"set '{sets[0]}'" if len(sets) == 1 else f"'{base.id}'"
-        syms = self.property_of(sets, node.attr, span, where=where, var=base.id)
+        syms = self.property_of(sets, node.attr, attr_span(node), where=where, var=base.id)
         if syms:
             node.ann["symbol"] = syms[0]
             node.ann["symbols"] = tuple(syms)
-            for ps in syms:
-                ps.refs.append(span)
+            self._log(node)
+        else:
+            self._log((sym, base.span))
         return True
 
     def call(self, node: ir.Call, w: Where) -> list[tuple[ir.Expr, Where]]:
@@ -1351,17 +1430,17 @@ class Resolver:
     def call_args(self, node: ir.Call, w: Where, look: _Look | None = None):
         """Resolve the called name; returns the arguments that are values (to resolve).
         The answer for a builtin of value arguments goes into ``look``."""
-        span = func_span(node)
         sym = self.find(node.func, w)
         if sym is not None and sym.kind == S.BUILTIN:
             b = sym.builtin
             if b is not None and b.kind == B.FUNCTION and not b.init_only and B.SET not in b.args:
                 # the usual sqrt(x): a builtin of value arguments
                 node.ann["symbol"] = sym
-                sym.refs.append(span)
+                self._log(node)  # (a Call entry: its symbol at the function's name)
                 if look is not None:
                     look.functions[node.func] = sym
                 return node.args
+        span = func_span(node)
         args = list(node.args)
         if sym is None:
             self.unresolved(node.func, span, w, what="function")
@@ -1429,8 +1508,7 @@ class Resolver:
             sym = look.functions.get(node.func)
             if sym is not None:  # the usual sqrt(x), as call_args() answers it
                 node.ann["symbol"] = sym
-                sp = node.span  # func_span(node), inline
-                sym.refs.append(_make_span(sp.line, sp.col, sp.line, sp.col + len(node.func)) if sp.line else sp)
+                self._log(node)
                 kids = node.args
             else:
                 kids = self.call_args(node, look.w, look)
@@ -1473,13 +1551,14 @@ class Resolver:
         else:
             return
         plain = look.plain
+        log = self._log  # (the entries say where each use is: see Uses)
         for k in kids:
             kc = type(k)
             if kc is _Name:
                 sym = plain.get(k.id)
                 if sym is not None:
                     k.ann["symbol"] = sym
-                    sym.refs.append(k.span)
+                    log(k)
                 else:
                     self.name_value(k, look.w, look)
             elif kc is _Attr:
@@ -1490,14 +1569,10 @@ class Resolver:
                     if found is not None:  # p.U, what attr() does when U is found
                         var, prop, one = found
                         base.ann["symbol"] = var
-                        var.refs.append(base.span)
-                        sp = k.span  # attr_span(k), inline
-                        n = len(k.attr)
                         ann = k.ann
                         ann["symbol"] = prop
                         ann["symbols"] = one
-                        prop.refs.append(_make_span(sp.end_line, sp.end_col - n, sp.end_line, sp.end_col)
-                                         if sp.line and sp.end_col - n >= 1 else sp)
+                        log(k)
                     elif not self.attr(k, look.w, look):
                         self.name_value(base, look.w, look)
                 else:
@@ -1547,7 +1622,7 @@ class Resolver:
             node.ann["set_symbol"] = set_sym
         var_span = self.src.find(node.span, node.var, after=("for",) if node.expr is not None else (node.op,))
         scope = self.table.new_scope("reduction", w.scope, node)
-        var = S.Symbol(node.var, S.PARTICLE_VAR, node=node, span=var_span, type=T.particle(sets), sets=sets)
+        var = S.new_symbol(node.var, S.PARTICLE_VAR, node, T.particle(sets), var_span, sets=sets, uses=self.uses)
         self.table.add(scope, var)
         node.ann["symbol"] = var
         if node.expr is None:
