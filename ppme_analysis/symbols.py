@@ -125,7 +125,7 @@ def new_symbol(name: str, kind: str, node: ir.Node | None = None, type: Type | N
     setting the fields here, in the same order (so the instance is laid out as
     ``__init__`` lays it out). With ``uses`` (resolve's record of the program's names)
     the symbol's ``refs`` come from that record when first read (see ``__getattr__``),
-    and so does its span if ``span`` is None (a loop variable's)."""
+    and so does its span if ``span`` is None (a local's or a loop variable's)."""
     sym = _new_object(Symbol)
     sym.name = name
     sym.kind = kind
@@ -140,22 +140,6 @@ def new_symbol(name: str, kind: str, node: ir.Node | None = None, type: Type | N
         sym.refs = []
     else:
         sym._uses = uses
-    return sym
-
-
-def new_local(name: str, node: ir.Node, uses) -> Symbol:
-    """The symbol of a ``let``: ``new_symbol(name, LOCAL, node, uses=uses)`` whose span
-    (of the name after ``let``) ``uses`` finds when first read: lint runs never read it,
-    and finding it for every let was a tenth of resolve."""
-    sym = _new_object(Symbol)
-    sym.name = name
-    sym.kind = LOCAL
-    sym.node = node
-    sym.type = None
-    sym.owner = None
-    sym.sets = ()
-    sym.builtin = None
-    sym._uses = uses
     return sym
 
 

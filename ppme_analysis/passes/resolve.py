@@ -578,7 +578,7 @@ _WORDS: dict[str, re.Pattern] = {}
 
 
 _make_span = ir.new_span
-_new_local = S.new_local
+_new_symbol = S.new_symbol
 
 
 def _is_word(w: str) -> bool:
@@ -1018,7 +1018,9 @@ class Resolver:
                         first=f"first defined at line {first.span.line or '?'}")
             s.ann["symbol"] = first
             return
-        sym = _new_local(name, s, self.uses)  # (its span is found if ever read)
+        # (its span, of the name after `let`, is found if ever read: lint runs never read
+        # it, and finding it for every let was a tenth of resolve)
+        sym = _new_symbol(name, _LOCAL, s, None, None, uses=self.uses)
         typ = s.type
         if typ is not None and typ.kind is not None:
             sym.type = T.from_spec(typ, self.table.dim)
