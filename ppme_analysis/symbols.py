@@ -131,8 +131,11 @@ def new_symbol(name: str, kind: str, node: ir.Node | None = None, type: Type | N
     sym.kind = kind
     sym.node = node
     sym.type = type
-    if span is not None or uses is None:
-        sym.span = span if span is not None else ir.NOSPAN
+    if span is not None:
+        sym.span = span
+    elif uses is None:
+        sym.span = ir.NOSPAN
+    # (else no span yet: __getattr__ finds it when first read)
     sym.owner = owner
     sym.sets = sets
     sym.builtin = builtin

@@ -674,14 +674,10 @@ class Uses:
         another thread never sees part of one (at worst it fills them again, the same)."""
         if self.filled:
             return
-        found: dict[int, tuple[S.Symbol, list[ir.Span]]] = {}
+        found: dict[S.Symbol, list[ir.Span]] = {}  # (a Symbol hashes by identity)
 
         def add(sym: S.Symbol, span: ir.Span) -> None:
-            got = found.get(id(sym))
-            if got is None:
-                found[id(sym)] = (sym, [span])
-            else:
-                got[1].append(span)
+            found.setdefault(sym, []).append(span)
 
         for entry in self.log:
             c = type(entry)
@@ -699,7 +695,7 @@ class Uses:
                 add(entry.ann["symbol"], func_span(entry))
             else:  # a Foreach: its set
                 add(entry.ann["set_symbol"], self.span_at(entry))
-        for sym, refs in found.values():
+        for sym, refs in found.items():
             sym.refs = refs
         self.filled = True
         self.log = []  # (the lists hold it all now)
